@@ -1,0 +1,119 @@
+"""One configuration system: typed dataclasses, YAML presets, ``key=value`` overrides.
+
+A config class is a (possibly nested) dataclass whose ``__post_init__`` rejects bad values with a
+sentence naming the field. ``load_config(Cls, "cpu-small", ["policy.horizon=8"])`` reads the preset
+``pinchbot/configs/cpu-small.yaml`` (or a YAML path), applies the overrides and builds ``Cls``.
+Unknown keys are an error, never silently ignored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+PRESET_DIR = Path(__file__).parent / "configs"
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value or key is wrong; the message names it."""
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+
+
+def read_yaml_source(source: str | Path | None) -> dict:
+    """A preset name, a YAML path, or None (defaults) -> a plain dict."""
+    if source is None:
+        return {}
+    path = Path(source)
+    if not path.suffix and (PRESET_DIR / f"{source}.yaml").exists():
+        path = PRESET_DIR / f"{source}.yaml"
+    if not path.exists():
+        raise ConfigError(f"config {source!r} is neither a preset ({', '.join(preset_names())}) nor a YAML file")
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping at the top level")
+    return data
+
+
+def apply_overrides(data: dict, overrides: list[str] | None) -> dict:
+    """Apply ``a.b=value`` strings (value parsed as YAML) to a nested dict, in place."""
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} must look like key=value (e.g. train.batch_size=32)")
+        key, raw = item.split("=", 1)
+        node = data
+        parts = key.strip().split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"override {item!r}: {part!r} is not a section")
+        node[parts[-1]] = yaml.safe_load(raw)
+    return data
+
+
+def from_dict(cls: type[T], data: dict | None, path: str = "") -> T:
+    """Build dataclass ``cls`` from a nested dict, rejecting unknown keys by name."""
+    data = dict(data or {})
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f" in section {path!r}" if path else ""
+        raise ConfigError(f"unknown config key(s) {unknown}{where}; known: {sorted(fields)}")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            if not isinstance(value, dict):
+                raise ConfigError(f"config section {path + name!r} must be a mapping, got {value!r}")
+            kwargs[name] = from_dict(hint, value, f"{path}{name}.")
+        else:
+            kwargs[name] = _coerce(value, hint, path + name)
+    return cls(**kwargs)
+
+
+def _coerce(value: Any, hint: Any, name: str) -> Any:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if value is None:
+        return None
+    if origin in (tuple, list) and isinstance(value, (list, tuple)):
+        return tuple(value) if origin is tuple else list(value)
+    if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    if hint is int and isinstance(value, float) and value.is_integer():
+        return int(value)
+    if hint in (int, float, str, bool) and not isinstance(value, hint):
+        raise ConfigError(f"config field {name!r} must be {hint.__name__}, got {value!r}")
+    if origin is typing.Union and type(None) in args:
+        inner = [a for a in args if a is not type(None)][0]
+        return _coerce(value, inner, name)
+    return value
+
+
+def to_dict(cfg: Any) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def load_config(cls: type[T], source: str | Path | None = None, overrides: list[str] | None = None) -> T:
+    """Preset or YAML path + overrides -> validated ``cls`` instance."""
+    return from_dict(cls, apply_overrides(read_yaml_source(source), overrides))
+
+
+def save_config(cfg: Any, path: str | Path) -> None:
+    from pinchbot.utils.io import atomic_write_text
+
+    atomic_write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
+
+
+def check(condition: bool, message: str) -> None:
+    """Raise ``ConfigError(message)`` unless ``condition``; for ``__post_init__`` checks."""
+    if not condition:
+        raise ConfigError(message)

@@ -1,0 +1,108 @@
+"""Frames, units and action conventions shared by every part of PinchBot.
+
+World frame: the robot base frame, metres, z up. The clay stage is a horizontal plane at
+``STAGE_TOP_Z_M`` centred at ``STAGE_CENTER_XY_M``.
+
+Action (8-D, physical units): ``[x, y, z, Rx, Ry, Rz, d, gamma]``
+
+* ``x, y, z`` [m]: tool centre point (TCP), the point midway between the two fingertip pads.
+* ``Rx, Ry, Rz`` [deg]: extrinsic 'xyz' Euler angles of the tool relative to the gripper pointing
+  straight down, i.e. ``R_world_tool = Rz(Rz) @ Ry(Ry) @ Rx(Rx) @ R_down``. Because the yaw is
+  applied last, rotating the scene about the vertical axis by ``a`` is ``Rz += a``.
+  The fingers close along the tool y axis; at zero rotation that is the world y axis.
+* ``d`` [m]: final distance between the fingertip pads.
+* ``gamma``: -1 for every action but the last of a trajectory, +1 for the last (binary guidance),
+  or the task progress in [-1, 1] (progress guidance).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+STAGE_CENTER_XY_M = (0.630, -0.0054)
+STAGE_TOP_Z_M = 0.095
+# The reference normalises clouds as (p - REFERENCE_CLOUD_CENTER_M) * REFERENCE_CLOUD_SCALE.
+REFERENCE_CLOUD_CENTER_M = (0.630, -0.0054, 0.074)
+REFERENCE_CLOUD_SCALE = 10.0
+
+N_POINTS = 2048
+ACTION_DIM = 8
+PHYSICAL_ACTION_DIM = 7
+ACTION_NAMES = ("x_m", "y_m", "z_m", "rx_deg", "ry_deg", "rz_deg", "d_m", "gamma")
+
+# Home pose, also the "previous action" before the first action of every trajectory.
+HOME_ACTION = np.array([0.6, 0.0, 0.165, 0.0, 0.0, 0.0, 0.04, -1.0], dtype=np.float32)
+# Where the wrist camera looks down into the bowl after each pinch.
+OBSERVATION_POSITION_M = (0.625, 0.0, 0.325)
+
+# Executable Rz window of the Franka wrist (wrist joint = 45 deg - Rz, limit ~ +-162 deg).
+RZ_WINDOW_DEG = (-117.0, 207.0)
+
+# Workspace: actions are clipped into these bounds by the world (sim or robot).
+WORKSPACE_LOW = np.array([0.46, -0.17, STAGE_TOP_Z_M - 0.01, -60.0, -30.0, -180.0, 0.002], dtype=np.float64)
+WORKSPACE_HIGH = np.array([0.80, 0.16, 0.30, 60.0, 30.0, 360.0, 0.04], dtype=np.float64)
+
+
+def _xp(a):
+    """numpy or torch, whichever ``a`` belongs to (so the wraps run on the training device)."""
+    if type(a).__module__.startswith("torch"):
+        import torch
+
+        return torch
+    return np
+
+
+def reference_rz_window(rz_deg):
+    """The reference's Rz sequence, verbatim: valid for inputs in about [-180, 360) deg.
+
+    if Rz > 225: Rz -= 360; if -135 <= Rz < -117: Rz = -117; if Rz < -120: Rz += 360;
+    if Rz > 207: Rz = 207.
+    """
+    xp = _xp(rz_deg)
+    r = rz_deg
+    r = xp.where(r > 225.0, r - 360.0, r)
+    r = xp.where((r >= -135.0) & (r < -117.0), r * 0.0 - 117.0, r)
+    r = xp.where(r < -120.0, r + 360.0, r)
+    r = xp.where(r > 207.0, r * 0.0 + 207.0, r)
+    return r
+
+
+def wrap_rz_deg(rz_deg):
+    """Wrap any Rz [deg] into the executable window ``RZ_WINDOW_DEG``.
+
+    Reduces modulo 360 into [-180, 180) first, then applies the reference sequence, so it agrees
+    with the reference on its domain and is exact for any input (e.g. Rz + augmentation angle).
+    Values in the gap (207, 243) are clipped to the nearest edge. Works on numpy and torch.
+    """
+    xp = _xp(rz_deg)
+    r = xp.remainder(rz_deg + 180.0, 360.0) - 180.0
+    return reference_rz_window(r)
+
+
+def reference_rx_step(rx_deg):
+    """The reference's one-step Rx convention: if Rx < -45 add 360, else if Rx > 45 subtract 360."""
+    xp = _xp(rx_deg)
+    return xp.where(rx_deg < -45.0, rx_deg + 360.0, xp.where(rx_deg > 45.0, rx_deg - 360.0, rx_deg))
+
+
+def tool_rotation(rx_deg: float, ry_deg: float, rz_deg: float) -> np.ndarray:
+    """World-from-tool rotation (3x3) for Euler angles in degrees; tool z is the approach axis.
+
+    At zero angles the tool points straight down: tool x = world x, tool y = world -y,
+    tool z = world -z.
+    """
+    ax, ay, az = np.deg2rad([rx_deg, ry_deg, rz_deg])
+    cx, sx, cy, sy, cz, sz = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), np.cos(az), np.sin(az)
+    rot_x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    rot_y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rot_z = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    r_down = np.diag([1.0, -1.0, -1.0])
+    return rot_z @ rot_y @ rot_x @ r_down
+
+
+def rotate_about_stage_xy(xy: np.ndarray, angle_deg: float) -> np.ndarray:
+    """Rotate points (..., 2) [m] about the stage centre's vertical axis by ``angle_deg``."""
+    c = np.asarray(STAGE_CENTER_XY_M)
+    a = np.deg2rad(angle_deg)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    return (np.asarray(xy) - c) @ rot.T + c

@@ -1,0 +1,68 @@
+"""Checkpoints that never unpickle code: safetensors weights + a JSON config beside them.
+
+``save_weights(path, tensors, meta)`` writes ``path`` (.safetensors) atomically; ``meta`` (a JSON-able
+dict) is stored in the safetensors header. ``load_weights(path)`` refuses anything that is not a
+safetensors file (e.g. a pickled ``torch.save``) with a sentence saying so.
+``load_state_dict_checked(module, state, what)`` loads with strict name and shape checks and lists
+every mismatch.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pinchbot.utils.io import atomic_write_bytes
+
+
+def save_weights(path: str | Path, tensors: dict, meta: dict | None = None) -> None:
+    import torch
+    from safetensors.torch import save
+
+    clean = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items() if isinstance(v, torch.Tensor)}
+    header = {"pinchbot_meta": json.dumps(meta or {})}
+    atomic_write_bytes(path, save(clean, metadata=header))
+
+
+def load_weights(path: str | Path) -> tuple[dict, dict]:
+    """-> (tensors on CPU, meta dict). Raises ValueError for pickles and corrupt files."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such checkpoint")
+    with open(path, "rb") as f:
+        head = f.read(2)
+    if head[:1] == b"\x80" or head == b"PK":
+        raise ValueError(f"{path}: this is a pickled (torch.save) checkpoint; PinchBot only loads safetensors")
+    try:
+        tensors = {}
+        with safe_open(str(path), framework="pt", device="cpu") as f:
+            meta = json.loads((f.metadata() or {}).get("pinchbot_meta", "{}"))
+            for key in f.keys():
+                tensors[key] = f.get_tensor(key)
+    except Exception as e:  # safetensors raises several types for corrupt files
+        raise ValueError(f"{path}: not a valid safetensors file ({e})") from e
+    return tensors, meta
+
+
+def load_state_dict_checked(module, state: dict, what: str = "checkpoint") -> None:
+    """``module.load_state_dict`` with every missing, unexpected or mis-shaped entry named."""
+    own = module.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    shapes = [
+        f"{k}: checkpoint {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
+        for k in sorted(set(own) & set(state))
+        if tuple(state[k].shape) != tuple(own[k].shape)
+    ]
+    problems = []
+    if missing:
+        problems.append(f"missing {len(missing)} (e.g. {missing[:5]})")
+    if unexpected:
+        problems.append(f"unexpected {len(unexpected)} (e.g. {unexpected[:5]})")
+    if shapes:
+        problems.append(f"shape mismatches {len(shapes)} (e.g. {shapes[:5]})")
+    if problems:
+        raise ValueError(f"{what} does not match the model: " + "; ".join(problems))
+    module.load_state_dict(state, strict=True)
