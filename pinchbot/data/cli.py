@@ -1,5 +1,107 @@
-"""Sub-commands of this part (filled in by its issue)."""
+"""Sub-commands: ``import-legacy`` and ``dataset info|show`` (``collect`` lives in ``pinchbot.sim.cli``)."""
+
+from __future__ import annotations
+
+import json
 
 
 def register(sub) -> None:
-    pass
+    p = sub.add_parser(
+        "import-legacy",
+        help="convert a public PinchBot dataset folder (TrajectoryK/*.npy) into an episode store",
+        description="Read SRC_DIR/TrajectoryK/unnormalized_pointcloudJ.npy (J = 0..T) and "
+        "action7d_unnormalizedJ.npy (J = 0..T-1), apply the reference's Rz window and Rx step, and write "
+        "a zarr episode store. Reports what was read per trajectory; a malformed trajectory is an error "
+        "naming the file, or skipped with a warning under --skip-bad.",
+    )
+    p.add_argument("src_dir", help="folder holding Trajectory0, Trajectory1, ...")
+    p.add_argument("--out", required=True, help="output store (PATH.zarr)")
+    p.add_argument("--skip-bad", action="store_true", help="skip malformed trajectories with a warning")
+    p.add_argument("--source", choices=("real", "sim"), default="real", help="source recorded per episode")
+    p.add_argument(
+        "--n-points", type=int, default=2048, help="points per cloud required (0 = any, but equal)"
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace an existing store at --out")
+    p.set_defaults(func=_import_legacy)
+
+    d = sub.add_parser(
+        "dataset",
+        help="inspect an episode store (info, show)",
+        description="Inspect a PinchBot episode store (zarr).",
+    )
+    dsub = d.add_subparsers(dest="dataset_command", metavar="ACTION")
+    info = dsub.add_parser(
+        "info",
+        help="episodes, lengths, diameters and action ranges",
+        description="Print episodes, lengths, goal diameters and action ranges of a store.",
+    )
+    info.add_argument("path", help="episode store (PATH.zarr)")
+    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    info.set_defaults(func=_info)
+    show = dsub.add_parser(
+        "show",
+        help="PNG of one episode's clouds and actions",
+        description="Plot one episode's clouds (top and side views) and actions to a PNG.",
+    )
+    show.add_argument("path", help="episode store (PATH.zarr)")
+    show.add_argument("--episode", type=int, default=0, help="episode index K (default 0)")
+    show.add_argument("--out", default=None, help="PNG path (default: episode_K.png beside the store)")
+    show.set_defaults(func=_show)
+    d.set_defaults(func=lambda args: (d.print_help(), 2)[1])
+
+
+def _import_legacy(args) -> int:
+    from pinchbot.data.legacy import import_legacy
+
+    reports = import_legacy(
+        args.src_dir,
+        args.out,
+        skip_bad=args.skip_bad,
+        n_points=args.n_points or None,
+        source=args.source,
+        overwrite=args.overwrite,
+    )
+    ok = [r for r in reports if "skipped" not in r]
+    print(
+        f"wrote {args.out}: {len(ok)} trajectories, {sum(r['actions'] for r in ok)} actions"
+        + (f"; skipped {len(reports) - len(ok)}" if len(ok) < len(reports) else "")
+    )
+    return 0
+
+
+def _info(args) -> int:
+    from pinchbot.data.store import EpisodeStore
+
+    s = EpisodeStore(args.path).summary()
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+    print(
+        f"{s['path']}: {s['episodes']} episodes, {s['actions']} actions, {s['n_points']} points per cloud, "
+        f"sources {s['sources']}"
+    )
+    print(f"lengths: min {s['length_min']}, mean {s['length_mean']:.1f}, max {s['length_max']}")
+    d = [x * 100 for x in s["goal_diameter_m"]]
+    h = [x * 100 for x in s["initial_height_m"]]
+    print(
+        f"goal diameter [cm]: {min(d):.2f} .. {max(d):.2f}; initial height [cm]: {min(h):.2f} .. {max(h):.2f}"
+    )
+    print("action ranges:")
+    for name, lo, hi in zip(s["action_names"], s["action_min"], s["action_max"]):
+        print(f"  {name:7s} {lo:10.4f} .. {hi:10.4f}")
+    return 0
+
+
+def _show(args) -> int:
+    from pathlib import Path
+
+    from pinchbot.data.plots import plot_episode
+    from pinchbot.data.store import EpisodeStore
+
+    store = EpisodeStore(args.path)
+    if not 0 <= args.episode < len(store):
+        raise ValueError(f"--episode {args.episode} out of range: {args.path} holds {len(store)} episodes")
+    out = args.out or str(Path(args.path).with_name(f"{Path(args.path).stem}_episode_{args.episode}.png"))
+    plot_episode(store.episode(args.episode), out, title=f"{Path(args.path).name} episode {args.episode}")
+    print(f"wrote {out}")
+    return 0

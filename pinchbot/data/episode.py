@@ -40,7 +40,8 @@ class Episode:
             raise ValueError(f"Episode.actions must have shape (T, 7), got {self.actions.shape}")
         if len(self.clouds) != len(self.actions) + 1:
             raise ValueError(
-                f"Episode needs one more cloud than actions, got {len(self.clouds)} clouds and {len(self.actions)} actions"
+                f"Episode needs one more cloud than actions, got {len(self.clouds)} clouds and "
+                f"{len(self.actions)} actions"
             )
         if self.source not in ("sim", "real"):
             raise ValueError(f"Episode.source must be 'sim' or 'real', got {self.source!r}")

@@ -1,0 +1,173 @@
+"""Action and point-cloud normalisation; its statistics travel with every checkpoint.
+
+Actions: each of the 7 physical dimensions is min-max mapped to [-1, 1] with statistics fitted on
+the data; gamma (column 7 of an 8-D action) is already in [-1, 1] and passes through unchanged.
+A dimension with zero range maps to 0 at its value (offset by the mid-point, scale 1).
+Clouds: ``(p - REFERENCE_CLOUD_CENTER_M) * REFERENCE_CLOUD_SCALE`` (x10), as in the reference.
+
+The home pose used as the first "previous action" lies outside the data range in ``d`` (4 cm
+versus 0.8-1.6 cm), so its normalised value is outside [-1, 1]; that is expected and harmless (it
+is conditioning, not a diffusion target).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+
+import numpy as np
+
+from pinchbot.frames import PHYSICAL_ACTION_DIM, REFERENCE_CLOUD_CENTER_M, REFERENCE_CLOUD_SCALE
+
+_ZERO_RANGE = 1e-9
+
+
+def _like(ref, values: np.ndarray):
+    """``values`` as an array of ``ref``'s kind (numpy, or torch with ref's dtype/device)."""
+    if type(ref).__module__.startswith("torch"):
+        import torch
+
+        return torch.as_tensor(
+            values, dtype=ref.dtype if ref.is_floating_point() else torch.float32, device=ref.device
+        )
+    return values.astype(np.result_type(np.asarray(ref).dtype, np.float32), copy=False)
+
+
+class Normalizer:
+    """``Normalizer(action_min, action_max)`` (7,) each [m, deg]; or ``Normalizer.fit(episodes)``."""
+
+    def __init__(
+        self,
+        action_min,
+        action_max,
+        cloud_center=REFERENCE_CLOUD_CENTER_M,
+        cloud_scale: float = REFERENCE_CLOUD_SCALE,
+    ):
+        self.action_min = np.asarray(action_min, dtype=np.float64).reshape(-1)
+        self.action_max = np.asarray(action_max, dtype=np.float64).reshape(-1)
+        if self.action_min.shape != (PHYSICAL_ACTION_DIM,) or self.action_max.shape != (PHYSICAL_ACTION_DIM,):
+            raise ValueError(
+                f"Normalizer: action_min/action_max must have 7 entries, got "
+                f"{self.action_min.shape} and {self.action_max.shape}"
+            )
+        if not (np.all(np.isfinite(self.action_min)) and np.all(np.isfinite(self.action_max))):
+            raise ValueError("Normalizer: action statistics hold NaN or inf")
+        if np.any(self.action_max < self.action_min):
+            raise ValueError(
+                "Normalizer: action_max < action_min in dims "
+                f"{np.nonzero(self.action_max < self.action_min)[0].tolist()}"
+            )
+        self.cloud_center = np.asarray(cloud_center, dtype=np.float64).reshape(3)
+        self.cloud_scale = float(cloud_scale)
+        if not self.cloud_scale > 0:
+            raise ValueError(f"Normalizer: cloud_scale must be > 0, got {cloud_scale}")
+        half = (self.action_max - self.action_min) / 2.0
+        self._offset = (self.action_max + self.action_min) / 2.0
+        self._half = np.where(half > _ZERO_RANGE, half, 1.0)
+
+    # ----------------------------------------------------------------------------- fitting
+    @classmethod
+    def fit(cls, episodes: Iterable, rotation_step_deg: float = 0.0) -> Normalizer:
+        """Min/max over all actions of ``episodes``; with ``rotation_step_deg`` > 0 over every rotated
+        copy the sampler can draw (x, y and Rz change under rotation, so fit with the sampler's step)."""
+        actions = np.concatenate([np.asarray(ep.actions, dtype=np.float64) for ep in episodes], axis=0)
+        if len(actions) == 0:
+            raise ValueError("Normalizer.fit: no actions to fit")
+        lo, hi = actions.min(axis=0), actions.max(axis=0)
+        if rotation_step_deg > 0:
+            from pinchbot.data.augmentation import rotate_actions_np, rotation_angles_deg
+
+            for angle in rotation_angles_deg(rotation_step_deg):
+                rot = rotate_actions_np(actions, angle)
+                lo, hi = np.minimum(lo, rot.min(axis=0)), np.maximum(hi, rot.max(axis=0))
+        return cls(lo, hi)
+
+    # ----------------------------------------------------------------------------- actions
+    def normalize_action(self, a):
+        """(..., 7) or (..., 8) physical -> normalised (gamma unchanged). numpy or torch."""
+        return self._affine(a, forward=True)
+
+    def unnormalize_action(self, a):
+        """(..., 7) or (..., 8) normalised -> physical (gamma unchanged). numpy or torch."""
+        return self._affine(a, forward=False)
+
+    def _affine(self, a, forward: bool):
+        if a.shape[-1] not in (PHYSICAL_ACTION_DIM, PHYSICAL_ACTION_DIM + 1):
+            raise ValueError(
+                f"Normalizer: actions must have 7 or 8 entries in the last dim, got shape {tuple(a.shape)}"
+            )
+        off, half = self._stats_like(a)
+        phys = a[..., :PHYSICAL_ACTION_DIM]
+        out = (phys - off) / half if forward else phys * half + off
+        if a.shape[-1] == PHYSICAL_ACTION_DIM:
+            return out
+        if type(a).__module__.startswith("torch"):
+            import torch
+
+            return torch.cat([out, a[..., PHYSICAL_ACTION_DIM:]], dim=-1)
+        return np.concatenate([out, a[..., PHYSICAL_ACTION_DIM:]], axis=-1)
+
+    def _stats_like(self, a):
+        """(offset, half-range) as ``a``'s kind; torch copies are cached per dtype and device."""
+        if not type(a).__module__.startswith("torch"):
+            return _like(a, self._offset), _like(a, self._half)
+        key = (a.dtype, a.device)
+        cache = self.__dict__.setdefault("_torch_cache", {})
+        if key not in cache:
+            cache[key] = (_like(a, self._offset), _like(a, self._half))
+        return cache[key]
+
+    # ----------------------------------------------------------------------------- clouds
+    def normalize_cloud(self, p):
+        """(..., 3) [m] -> centred on the reference centre and scaled (x10). numpy or torch."""
+        return (p - _like(p, self.cloud_center)) * self.cloud_scale
+
+    def unnormalize_cloud(self, p):
+        return p / self.cloud_scale + _like(p, self.cloud_center)
+
+    # ----------------------------------------------------------------------------- persistence
+    def state_dict(self) -> dict:
+        """float64 tensors: action_min (7,), action_max (7,), cloud_center (3,), cloud_scale (1,)."""
+        import torch
+
+        return {
+            "action_min": torch.tensor(self.action_min, dtype=torch.float64),
+            "action_max": torch.tensor(self.action_max, dtype=torch.float64),
+            "cloud_center": torch.tensor(self.cloud_center, dtype=torch.float64),
+            "cloud_scale": torch.tensor([self.cloud_scale], dtype=torch.float64),
+        }
+
+    @classmethod
+    def from_state_dict(cls, d: dict) -> Normalizer:
+        missing = sorted({"action_min", "action_max", "cloud_center", "cloud_scale"} - set(d))
+        if missing:
+            raise ValueError(f"Normalizer.from_state_dict: missing entries {missing}")
+
+        def arr(v):
+            return np.asarray(v.detach().cpu().numpy() if hasattr(v, "detach") else v, dtype=np.float64)
+
+        return cls(
+            arr(d["action_min"]),
+            arr(d["action_max"]),
+            arr(d["cloud_center"]),
+            float(arr(d["cloud_scale"]).reshape(-1)[0]),
+        )
+
+    def to_json(self) -> str:
+        return json.dumps(
+            {
+                "action_min": self.action_min.tolist(),
+                "action_max": self.action_max.tolist(),
+                "cloud_center": self.cloud_center.tolist(),
+                "cloud_scale": self.cloud_scale,
+            }
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> Normalizer:
+        d = json.loads(text)
+        return cls(d["action_min"], d["action_max"], d["cloud_center"], d["cloud_scale"])
+
+    def __repr__(self) -> str:
+        lo, hi = self.action_min.round(4).tolist(), self.action_max.round(4).tolist()
+        return f"Normalizer(action_min={lo}, action_max={hi})"

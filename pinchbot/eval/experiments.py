@@ -1,0 +1,306 @@
+"""The paper's experiments in simulation, one command each: ``pinchbot experiment NAME --out DIR``.
+
+Everything an experiment needs is built on demand and cached under ``DIR`` so that a second run, or
+another experiment in the same folder, reuses it (an existing finished item is never redone; an
+interrupted one resumes):
+
+    DIR/data/demos.zarr        training demonstrations (demonstrator, seeds 0..n-1; eval seeds >= 17000)
+    DIR/pretrain/<encoder>/    reconstruction-pre-trained encoders (built-in offline corpus)
+    DIR/runs/<variant>/        trained policies (encoder x guidance x conditioning x objective x pre-training)
+    DIR/evals/<variant>[-noproj]/  closed-loop evaluations (episode JSON + clouds)
+    DIR/goals/                 the held-out goal demonstrations, shared by every evaluation
+    DIR/tables/                table1/2/3 .md + .csv;   DIR/figures/  PNGs
+
+Budgets (:data:`BUDGETS`): ``small`` fits one experiment in <= 45 minutes on a 2-core CPU (few
+demonstrations, small encoders and U-Net, a few hundred training steps, DDIM-10 inference, 2 runs
+per goal); ``paper`` is the full protocol (20 demonstrations, paper-size networks, 3 runs) for a GPU;
+``tiny`` is a smoke test of the whole pipeline.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from pinchbot.control.projection import ProjectionConfig
+from pinchbot.control.rollout import RolloutConfig
+from pinchbot.eval.runner import EvalConfig, evaluate
+from pinchbot.eval.tables import TableRow, ablation_table, actions_table, results_table
+
+ENCODER_LABELS = {"pointbert": "PointBERT", "pointnet": "DP3 PointNet"}
+ENCODERS = ("pointbert", "pointnet")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much of the protocol to run.
+
+    n_demos: training demonstrations (heights 5-8 cm, diameters 7-12 cm, seeds 0..n_demos-1).
+    train_preset / train_overrides: the policy training config (``pinchbot.config`` preset + key=value).
+    encoder_preset: encoder sizes (small | paper); pretrain_steps: reconstruction pre-training steps.
+    runs / goals_cm: evaluation episodes per goal and the goals (paper: 3 x 8, 10, 12 cm).
+    max_actions: the loop's cap. workers: evaluation processes. device: training device.
+    tsne_rotation_step_deg / tsne_max_points: augmentation step of the T-SNE clouds and a subsample cap.
+    """
+
+    name: str
+    n_demos: int
+    train_preset: str
+    train_overrides: tuple = ()
+    encoder_preset: str = "small"
+    pretrain_steps: int = 300
+    runs: int = 2
+    goals_cm: tuple = (8.0, 10.0, 12.0)
+    max_actions: int = 60
+    workers: int = 2
+    device: str = "cpu"
+    tsne_rotation_step_deg: float = 30.0
+    tsne_max_points: int = 1500
+
+
+BUDGETS = {
+    "tiny": Budget(
+        "tiny",
+        n_demos=4,
+        train_preset="cpu-small",
+        train_overrides=("train.steps=20",),
+        pretrain_steps=10,
+        runs=1,
+        goals_cm=(10.0,),
+        max_actions=12,
+        workers=1,
+        tsne_rotation_step_deg=90.0,
+        tsne_max_points=300,
+    ),
+    "small": Budget(
+        "small",
+        n_demos=12,
+        train_preset="cpu-small",
+        train_overrides=(),
+        pretrain_steps=200,
+        runs=2,
+        max_actions=60,
+        workers=2,
+    ),
+    "paper": Budget(
+        "paper",
+        n_demos=20,
+        train_preset="paper",
+        encoder_preset="paper",
+        pretrain_steps=20000,
+        runs=3,
+        max_actions=100,
+        workers=8,
+        device="cuda",
+        tsne_rotation_step_deg=2.0,
+        tsne_max_points=20000,
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One policy of the paper: a point in the variant switches (a config value each)."""
+
+    encoder: str
+    guidance: str = "binary"
+    conditioning: str = "goal"
+    objective: str = "diffusion"
+    pretrained: bool = True
+
+    @property
+    def name(self) -> str:
+        pre = "pretrained" if self.pretrained else "scratch"
+        return f"{self.encoder}-{self.guidance}-{self.conditioning}-{self.objective}-{pre}"
+
+
+TABLE1_VARIANTS = (
+    ("Binary Pred.", dict()),
+    ("Cont. Guid.", dict(guidance="progress")),
+    ("Sub-Goal", dict(conditioning="subgoal")),
+)
+# Table III rows: (label, variant switches, projection on)
+TABLE3_ROWS = (
+    ("Pretraining", dict(), True),
+    ("No pretraining", dict(pretrained=False), True),
+    ("No col. proj.", dict(), False),
+    ("Regression", dict(objective="regression"), True),
+)
+
+
+@dataclass
+class Experiment:
+    """Shared cache and builders of one experiment folder."""
+
+    out: Path
+    budget: Budget
+    workers: int | None = None
+    log: list = field(default_factory=list)
+
+    def __post_init__(self):
+        self.out = Path(self.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+
+    def say(self, msg: str) -> None:
+        print(f"[experiment {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+    # ---------------------------------------------------------------- data, encoders, policies
+    def demos(self) -> Path:
+        from pinchbot.data.store import write_episodes
+        from pinchbot.sim.demonstrator import demonstrate
+
+        path = self.out / "data" / "demos.zarr"
+        if path.exists():
+            return path
+        b = self.budget
+        rng = np.random.default_rng(0)
+        diameters = np.linspace(0.07, 0.12, b.n_demos) if b.n_demos > 1 else np.array([0.10])
+        heights = rng.uniform(0.05, 0.08, b.n_demos)
+        self.say(f"collecting {b.n_demos} demonstrations (seeds 0..{b.n_demos - 1})")
+        eps = [
+            demonstrate(height_m=float(h), diameter_m=float(d), seed=i)
+            for i, (h, d) in enumerate(zip(heights, diameters))
+        ]
+        write_episodes(path, eps)
+        return path
+
+    def pretrained_encoder(self, encoder: str) -> Path:
+        from pinchbot.models.encoders import EncoderConfig
+        from pinchbot.models.pretrain import PretrainConfig, pretrain
+
+        out = self.out / "pretrain" / encoder
+        if (out / "encoder.safetensors").exists() and (out / "metrics.json").exists():
+            return out
+        self.say(f"pre-training {encoder} ({self.budget.pretrain_steps} steps)")
+        cfg = PretrainConfig(
+            encoder=EncoderConfig(name=encoder, preset=self.budget.encoder_preset),
+            steps=self.budget.pretrain_steps,
+            device="auto",
+        )
+        pretrain(cfg, out, resume=True, progress=True)
+        return out
+
+    def policy(self, v: Variant) -> Path:
+        from pinchbot.config import load_config
+        from pinchbot.policy.run_dir import read_run_info
+        from pinchbot.policy.train import TrainConfig, train_policy
+
+        run = self.out / "runs" / v.name
+        info = read_run_info(run) if run.exists() else None
+        if info and info.get("finished"):
+            return run
+        overrides = list(self.budget.train_overrides) + variant_overrides(v, self.budget)
+        if v.pretrained:
+            overrides.append(f"policy.pretrained={self.pretrained_encoder(v.encoder)}")
+        data = self.demos()
+        cfg = load_config(TrainConfig, self.budget.train_preset, overrides)
+        self.say(f"training {v.name}")
+        train_policy(cfg, data, run, resume=True, progress=True)
+        return run
+
+    # ---------------------------------------------------------------- evaluations
+    def evaluation(self, v: Variant, projection: bool = True, goals_cm=None) -> Path:
+        run = self.policy(v)
+        b = self.budget
+        eval_dir = self.out / "evals" / (v.name + ("" if projection else "-noproj"))
+        cfg = EvalConfig(
+            goals_cm=tuple(goals_cm or b.goals_cm),
+            runs=b.runs,
+            workers=self.workers or b.workers,
+            rollout=RolloutConfig(max_actions=b.max_actions, projection=ProjectionConfig(enabled=projection)),
+        )
+        self.say(f"evaluating {eval_dir.name}")
+        evaluate(run, eval_dir, cfg, cache_dir=self.out / "goals")
+        return eval_dir
+
+    def rows(self, spec: list, goals_cm=None) -> list[TableRow]:
+        """Evaluate (training what is missing) every row of a table spec (see :func:`table1_spec`)."""
+        return [TableRow(labels, self.evaluation(v, proj, goals_cm)) for labels, v, proj in spec]
+
+    def table1_rows(self) -> list[TableRow]:
+        return self.rows(table1_spec())
+
+    def table3_rows(self) -> list[TableRow]:
+        return self.rows(table3_spec(), goals_cm=(10.0,))
+
+
+def table1_spec() -> list[tuple]:
+    """Table I / II rows: ((encoder label, variant label), Variant, projection on)."""
+    return [
+        ((ENCODER_LABELS[e], label), Variant(e, **sw), True)
+        for e in ENCODERS
+        for label, sw in TABLE1_VARIANTS
+    ]
+
+
+def table3_spec() -> list[tuple]:
+    """Table III rows: ((encoder label, ablation label), Variant, projection on)."""
+    return [
+        ((ENCODER_LABELS[e], label), Variant(e, **sw), proj)
+        for e in ENCODERS
+        for label, sw, proj in TABLE3_ROWS
+    ]
+
+
+def variant_overrides(v: Variant, budget: Budget) -> list[str]:
+    """The training-config overrides that select a variant (field names of ``TrainConfig``)."""
+    return [
+        f"policy.encoder.name={v.encoder}",
+        f"policy.encoder.preset={budget.encoder_preset}",
+        f"policy.objective={v.objective}",
+        f"sampler.guidance={v.guidance}",
+        f"sampler.conditioning={v.conditioning}",
+        f"train.device={'cpu' if budget.device == 'cpu' else 'auto'}",
+    ]
+
+
+def run_experiment(
+    name: str, out: str | Path, budget: str = "small", workers: int | None = None, device: str | None = None
+) -> list[Path]:
+    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths."""
+    if budget not in BUDGETS:
+        raise ValueError(f"budget must be one of {sorted(BUDGETS)}, got {budget!r}")
+    b = BUDGETS[budget] if device is None else replace(BUDGETS[budget], device=device)
+    exp = Experiment(Path(out), b, workers=workers)
+    t0 = time.time()
+    tables = exp.out / "tables"
+    if name == "table1":
+        paths = list(results_table(exp.table1_rows(), b.goals_cm).write(tables))
+    elif name == "table2":
+        paths = list(actions_table(exp.table1_rows()).write(tables))
+    elif name == "table3":
+        paths = list(ablation_table(exp.table3_rows(), 10.0).write(tables))
+    elif name == "fig-shapes":
+        from pinchbot.eval.paper_figures import shapes_figures
+
+        paths = shapes_figures(exp)
+    elif name == "fig-tsne":
+        from pinchbot.eval.paper_figures import tsne_figure
+
+        paths = [tsne_figure(exp)]
+    else:
+        raise ValueError(
+            f"unknown experiment {name!r}; choose table1, table2, table3, fig-shapes or fig-tsne"
+        )
+    for p in paths:
+        if str(p).endswith(".md"):
+            print(Path(p).read_text())
+    _record(exp, name, time.time() - t0, paths)
+    return paths
+
+
+def _record(exp: Experiment, name: str, seconds: float, paths: list) -> None:
+    from pinchbot.utils.io import atomic_write_json
+
+    log = exp.out / "experiments.json"
+    done = json.loads(log.read_text()) if log.exists() else {}
+    done[name] = {
+        "budget": exp.budget.name,
+        "wall_time_s": round(seconds, 1),
+        "outputs": [str(p) for p in paths],
+    }
+    atomic_write_json(log, done)

@@ -1,0 +1,424 @@
+"""Reconstruction pre-training of a point-cloud encoder (paper Sec. IV-A), resumable.
+
+The encoder (DP3 PointNet or PointBERT) and a fully connected decoder are trained to reconstruct the
+input cloud under the Chamfer distance. Shapes come from a SOURCE (``pinchbot.models.sources``),
+brought to the policy's scale and normalisation. Every step's batch is drawn from a generator seeded
+by (seed, step), so an interrupted run resumed from its checkpoint repeats the uninterrupted one.
+
+Output folder:
+    pretrain.json           the PretrainConfig
+    checkpoint.safetensors  model + optimiser state, written atomically every ``checkpoint_every`` steps
+    log.csv                 step, train CD [mm], lr, elapsed [s], held-out CD [mm] (when evaluated)
+    encoder.safetensors     the encoder's weights, + encoder.json (its EncoderConfig): what the policy loads
+    metrics.json            held-out reconstruction CD [mm] before and after training, and more
+
+CD is reported in mm at the physical scale: normalised units * 1000 / REFERENCE_CLOUD_SCALE.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pinchbot.config import check, from_dict
+from pinchbot.frames import REFERENCE_CLOUD_SCALE
+from pinchbot.models.chamfer import chamfer_distance_batched
+from pinchbot.models.decoder import Autoencoder, ReconstructionDecoder
+from pinchbot.models.encoders import EncoderConfig, build_encoder, count_parameters, save_encoder
+from pinchbot.models.sources import fixed_eval_set, open_source, parse_source, sample_batch
+from pinchbot.utils.checkpoint import load_weights, save_weights
+from pinchbot.utils.io import atomic_write_json, atomic_write_text
+
+MM_PER_UNIT = 1000.0 / REFERENCE_CLOUD_SCALE
+# Fields that may change between a run and its resumption (they do not change what is learned).
+RESUMABLE_CHANGES = ("checkpoint_every", "log_every", "eval_every", "device")
+LOG_FIELDS = ("step", "train_cd_mm", "lr", "elapsed_s", "eval_cd_mm")
+
+
+@dataclass
+class PretrainConfig:
+    """Reconstruction pre-training.
+
+    encoder: the EncoderConfig to pre-train.
+    data: training SOURCE ("builtin[:seed=S,n=N,clay=F]", a ShapeNet55 folder, or a mesh folder).
+    eval_data: held-out SOURCE; None = the test split of a ShapeNet55 ``data``, else a built-in corpus
+        of another seed (``builtin:seed=<seed + 1000>``).
+    steps, batch_size, lr, weight_decay, warmup_steps: AdamW with linear warm-up then cosine decay to 0.
+    n_points: points per input cloud; decoder_points / decoder_hidden: the decoder's output and width.
+    loss: "chamfer" (Euclidean, as the metric) or "chamfer_squared".
+    grad_clip: gradient-norm clip (0 = off).
+    eval_shapes: size of the held-out set; eval_every: also evaluate every this many steps (0 = only at
+        the start and the end). checkpoint_every / log_every: in steps.
+    size_min_m, size_max_m: physical size range [m] shapes are scaled to (largest extent).
+    seed: initialisation and data seed. device: "cpu", "cuda" or "auto".
+    """
+
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    data: str = "builtin"
+    eval_data: str | None = None
+    steps: int = 2000
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 100
+    n_points: int = 2048
+    decoder_points: int = 1024
+    decoder_hidden: int = 1024
+    loss: str = "chamfer"
+    grad_clip: float = 1.0
+    eval_shapes: int = 64
+    eval_every: int = 0
+    checkpoint_every: int = 200
+    log_every: int = 10
+    size_min_m: float = 0.05
+    size_max_m: float = 0.13
+    seed: int = 0
+    device: str = "auto"
+
+    def __post_init__(self):
+        if isinstance(self.encoder, dict):
+            self.encoder = from_dict(EncoderConfig, self.encoder, "encoder.")
+        for name in (
+            "steps",
+            "batch_size",
+            "n_points",
+            "decoder_points",
+            "decoder_hidden",
+            "eval_shapes",
+            "checkpoint_every",
+            "log_every",
+        ):
+            value = getattr(self, name)
+            check(
+                isinstance(value, int) and value > 0,
+                f"pretrain.{name} must be a positive integer, got {value!r}",
+            )
+        check(self.warmup_steps >= 0, f"pretrain.warmup_steps must be >= 0, got {self.warmup_steps}")
+        check(self.eval_every >= 0, f"pretrain.eval_every must be >= 0, got {self.eval_every}")
+        check(self.lr > 0, f"pretrain.lr must be positive, got {self.lr}")
+        check(self.weight_decay >= 0, f"pretrain.weight_decay must be >= 0, got {self.weight_decay}")
+        check(self.grad_clip >= 0, f"pretrain.grad_clip must be >= 0 (0 = off), got {self.grad_clip}")
+        check(
+            self.loss in ("chamfer", "chamfer_squared"),
+            f"pretrain.loss must be 'chamfer' or 'chamfer_squared', got {self.loss!r}",
+        )
+        check(
+            0 < self.size_min_m <= self.size_max_m,
+            f"pretrain.size_min_m/size_max_m need 0 < min <= max, got {self.size_min_m}, {self.size_max_m}",
+        )
+        check(
+            self.device in ("auto", "cpu", "cuda"),
+            f"pretrain.device must be auto, cpu or cuda, got {self.device!r}",
+        )
+        if self.encoder.name == "pointbert":
+            need = max(self.encoder.num_group, self.encoder.group_size)
+            check(
+                self.n_points >= need,
+                f"pretrain.n_points ({self.n_points}) must be >= {need} for this PointBERT",
+            )
+
+    def resolved_eval_data(self) -> str:
+        if self.eval_data is not None:
+            return self.eval_data
+        target, opts = parse_source(self.data)
+        if target == "builtin":
+            seed = int(opts.get("seed", 0)) + 1000
+            return f"builtin:seed={seed},n={self.eval_shapes},clay={opts.get('clay', 0.25)}"
+        return self.data  # a ShapeNet55 folder's test split, or the same mesh folder
+
+
+def lr_at(cfg: PretrainConfig, step: int) -> float:
+    """Linear warm-up over ``warmup_steps``, then cosine decay to 0 at ``steps``."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    t = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, t)))
+
+
+def build_autoencoder(cfg: PretrainConfig) -> Autoencoder:
+    encoder = build_encoder(cfg.encoder)
+    return Autoencoder(
+        encoder, ReconstructionDecoder(encoder.out_dim, cfg.decoder_points, cfg.decoder_hidden)
+    )
+
+
+@torch.no_grad()
+def evaluate_reconstruction(model: Autoencoder, clouds: torch.Tensor, chunk: int = 16) -> dict:
+    """Held-out CD [mm] of reconstructions against their inputs (normalised clouds (S, N, 3)).
+
+    ``cd_mm``: mean over shapes. ``cd_mm_shuffled``: each shape against the reconstruction of another
+    shape (a roll by one); when the embedding carries the shape, ``cd_mm`` is well below it.
+    """
+    was_training = model.training
+    model.eval()
+    recon = torch.cat([model(clouds[i : i + chunk]) for i in range(0, len(clouds), chunk)])
+    model.train(was_training)
+    cd = torch.cat(
+        [
+            chamfer_distance_batched(recon[i : i + chunk], clouds[i : i + chunk])
+            for i in range(0, len(clouds), chunk)
+        ]
+    )
+    rolled = recon.roll(1, dims=0)
+    cd_shuffled = torch.cat(
+        [
+            chamfer_distance_batched(rolled[i : i + chunk], clouds[i : i + chunk])
+            for i in range(0, len(clouds), chunk)
+        ]
+    )
+    return {
+        "cd_mm": float(cd.mean()) * MM_PER_UNIT,
+        "cd_mm_shuffled": float(cd_shuffled.mean()) * MM_PER_UNIT,
+    }
+
+
+def _device(cfg: PretrainConfig) -> torch.device:
+    if cfg.device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(cfg.device)
+
+
+def _comparable(d: dict) -> dict:
+    return {k: v for k, v in d.items() if k not in RESUMABLE_CHANGES}
+
+
+def _save_checkpoint(out: Path, model, optimiser, step: int, state: dict, rows: list[dict]) -> None:
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    opt = optimiser.state_dict()
+    for idx, st in opt["state"].items():
+        for key, value in st.items():
+            tensors[f"optim.{idx}.{key}"] = value if torch.is_tensor(value) else torch.tensor(value)
+    save_weights(
+        out / "checkpoint.safetensors", tensors, {"step": step, "param_groups": opt["param_groups"], **state}
+    )
+    _write_log(out, rows)
+
+
+def _load_checkpoint(out: Path, model, optimiser) -> tuple[int, dict]:
+    tensors, meta = load_weights(out / "checkpoint.safetensors")
+    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
+    opt_state: dict = {}
+    for k, v in tensors.items():
+        if k.startswith("optim."):
+            _, idx, key = k.split(".", 2)
+            opt_state.setdefault(int(idx), {})[key] = v
+    optimiser.load_state_dict({"state": opt_state, "param_groups": meta["param_groups"]})
+    return int(meta["step"]), meta
+
+
+def _write_log(out: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=LOG_FIELDS)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(out / "log.csv", buf.getvalue())
+
+
+def _read_log(out: Path, up_to_step: int) -> list[dict]:
+    path = out / "log.csv"
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return [r for r in csv.DictReader(f) if int(r["step"]) <= up_to_step]
+
+
+def pretrain(
+    cfg: PretrainConfig,
+    out_dir: str | Path,
+    resume: bool = True,
+    progress: bool = True,
+    stop_at: int | None = None,
+) -> dict:
+    """Pre-train ``cfg.encoder`` by reconstruction; write the output folder; return the metrics dict.
+
+    resume=True continues from ``out_dir/checkpoint.safetensors`` (the config must match, except
+    ``RESUMABLE_CHANGES``) and returns an already finished run's metrics without training; resume=False
+    starts over. ``stop_at``: stop after this step as if interrupted (checkpoint written, no metrics).
+    """
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_dict = asdict(cfg)
+    saved_cfg_path = out / "pretrain.json"
+    have_ckpt = (out / "checkpoint.safetensors").exists()
+    if resume and saved_cfg_path.exists() and have_ckpt:
+        saved = json.loads(saved_cfg_path.read_text())
+        diffs = [
+            f"{k}: saved {saved.get(k)!r} vs now {v!r}"
+            for k, v in _comparable(cfg_dict).items()
+            if saved.get(k) != v
+        ]
+        if diffs:
+            raise ValueError(
+                f"{out} holds a pre-training run with another config ({'; '.join(diffs)}); "
+                f"use another output folder or start over without resume"
+            )
+        if (out / "metrics.json").exists():
+            metrics = json.loads((out / "metrics.json").read_text())
+            if metrics.get("finished") and metrics.get("steps") == cfg.steps:
+                return metrics
+    else:
+        have_ckpt = False
+        for name in ("checkpoint.safetensors", "metrics.json", "log.csv"):
+            (out / name).unlink(missing_ok=True)
+    atomic_write_json(saved_cfg_path, cfg_dict)
+
+    device = _device(cfg)
+    torch.manual_seed(cfg.seed)
+    model = build_autoencoder(cfg).to(device)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    train_source = open_source(cfg.data, split="train")
+    eval_spec = cfg.resolved_eval_data()
+    eval_source = open_source(eval_spec, split="test")
+    eval_clouds = torch.from_numpy(
+        fixed_eval_set(
+            eval_source,
+            cfg.eval_shapes,
+            cfg.n_points,
+            seed=cfg.seed + 12345,
+            size_range_m=(cfg.size_min_m, cfg.size_max_m),
+        )
+    ).to(device)
+    size_range = (cfg.size_min_m, cfg.size_max_m)
+
+    if have_ckpt:
+        start, state = _load_checkpoint(out, model, optimiser)
+        state = {k: state[k] for k in ("before", "train_seconds")}
+        rows = _read_log(out, start)
+    else:
+        start, rows = 0, []
+        state = {"before": evaluate_reconstruction(model, eval_clouds), "train_seconds": 0.0}
+        rows.append(
+            {
+                "step": 0,
+                "train_cd_mm": "",
+                "lr": "",
+                "elapsed_s": 0.0,
+                "eval_cd_mm": round(state["before"]["cd_mm"], 4),
+            }
+        )
+
+    end = cfg.steps if stop_at is None else min(cfg.steps, stop_at)
+    model.train()
+    t0 = time.perf_counter() - state["train_seconds"]
+    session_t0 = time.perf_counter()
+    bar = tqdm(
+        range(start, end),
+        initial=start,
+        total=cfg.steps,
+        disable=not progress,
+        desc=f"pretrain {cfg.encoder.name}-{cfg.encoder.preset}",
+        unit="step",
+    )
+    for step in bar:
+        rng = np.random.default_rng([cfg.seed, step])
+        torch.manual_seed(cfg.seed * 1_000_003 + step)
+        batch = torch.from_numpy(
+            sample_batch(train_source, cfg.batch_size, cfg.n_points, rng, size_range)
+        ).to(device)
+        lr = lr_at(cfg, step)
+        for group in optimiser.param_groups:
+            group["lr"] = lr
+        loss = chamfer_distance_batched(model(batch), batch, squared=cfg.loss == "chamfer_squared").mean()
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        optimiser.step()
+        done = step + 1
+        eval_cd = ""
+        if cfg.eval_every and done % cfg.eval_every == 0 and done < cfg.steps:
+            eval_cd = round(evaluate_reconstruction(model, eval_clouds)["cd_mm"], 4)
+        if done % cfg.log_every == 0 or eval_cd != "" or done == end:
+            train_cd = float(loss.detach()) * (MM_PER_UNIT if cfg.loss == "chamfer" else MM_PER_UNIT**2)
+            rows.append(
+                {
+                    "step": done,
+                    "train_cd_mm": round(train_cd, 4),
+                    "lr": f"{lr:.3g}",
+                    "elapsed_s": round(time.perf_counter() - t0, 2),
+                    "eval_cd_mm": eval_cd,
+                }
+            )
+            bar.set_postfix(train_cd_mm=f"{train_cd:.2f}")
+        if done % cfg.checkpoint_every == 0 or done == end:
+            state["train_seconds"] = time.perf_counter() - t0
+            _save_checkpoint(out, model, optimiser, done, state, rows)
+    bar.close()
+    session_seconds = time.perf_counter() - session_t0
+    if end < cfg.steps:
+        return {"finished": False, "step": end}
+
+    after = evaluate_reconstruction(model, eval_clouds)
+    rows.append(
+        {
+            "step": cfg.steps,
+            "train_cd_mm": "",
+            "lr": "",
+            "elapsed_s": round(state["train_seconds"], 2),
+            "eval_cd_mm": round(after["cd_mm"], 4),
+        }
+    )
+    _write_log(out, rows)
+    save_encoder(model.encoder, cfg.encoder, out, {"pretrain_steps": cfg.steps, "data": cfg.data})
+    trained_steps = cfg.steps - start
+    metrics = {
+        "finished": True,
+        "encoder": cfg.encoder.name,
+        "preset": cfg.encoder.preset,
+        "encoder_parameters": count_parameters(model.encoder),
+        "steps": cfg.steps,
+        "data": train_source.describe,
+        "eval_data": eval_source.describe,
+        "eval_shapes": int(len(eval_clouds)),
+        "n_points": cfg.n_points,
+        "cd_mm_before": state["before"]["cd_mm"],
+        "cd_mm_after": after["cd_mm"],
+        "cd_mm_shuffled_after": after["cd_mm_shuffled"],
+        "train_seconds": state["train_seconds"],
+        "steps_per_second": trained_steps / session_seconds if trained_steps else None,
+        "device": str(device),
+    }
+    atomic_write_json(out / "metrics.json", metrics)
+    return metrics
+
+
+def evaluate_pretrained(out_dir: str | Path, source: str, n_shapes: int | None = None) -> dict:
+    """Held-out CD [mm] on another SOURCE of a finished run in ``out_dir``, against its untrained start.
+
+    Rebuilds the autoencoder from ``pretrain.json``; "before" is the same seeded initialisation the
+    run started from. Uses the source's test split (ShapeNet55) or all of it (builtin, meshes).
+    """
+    out = Path(out_dir)
+    cfg = from_dict(PretrainConfig, json.loads((out / "pretrain.json").read_text()))
+    device = _device(cfg)
+    clouds = fixed_eval_set(
+        open_source(source, split="test"),
+        n_shapes or cfg.eval_shapes,
+        cfg.n_points,
+        seed=cfg.seed + 12345,
+        size_range_m=(cfg.size_min_m, cfg.size_max_m),
+    )
+    clouds = torch.from_numpy(clouds).to(device)
+    torch.manual_seed(cfg.seed)
+    model = build_autoencoder(cfg).to(device)
+    before = evaluate_reconstruction(model, clouds)
+    tensors, _ = load_weights(out / "checkpoint.safetensors")
+    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
+    after = evaluate_reconstruction(model, clouds)
+    return {
+        "source": source,
+        "eval_shapes": len(clouds),
+        "cd_mm_before": before["cd_mm"],
+        "cd_mm_after": after["cd_mm"],
+        "cd_mm_shuffled_after": after["cd_mm_shuffled"],
+    }

@@ -1,0 +1,118 @@
+"""Configuration of the PinchBot policy: network, objective, conditioning weights, diffusion and inference.
+
+What a training sample looks like (horizon, sub-goal step, ``guidance: binary | progress``,
+``conditioning: goal | subgoal``, points per cloud) is the data section's job
+(``pinchbot.data.sampler.SamplerConfig``); the policy reads those values from there, so each exists
+once. ``PolicyConfig`` holds everything else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pinchbot.config import check
+from pinchbot.models.encoders import EncoderConfig
+from pinchbot.models.unet import UNET_PRESETS
+
+OBJECTIVES = ("diffusion", "regression")
+INFERENCE_SCHEDULERS = ("ddpm", "ddim")
+BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
+
+
+@dataclass
+class PolicyConfig:
+    """The policy network and how it is sampled.
+
+    objective: "diffusion" (DDPM, epsilon prediction; the paper's method) or "regression" (the
+        ablation: the same encoder, head and U-Net map the condition to the chunk in one forward pass,
+        trained with MSE to the normalised chunk; the U-Net is fed zeros as the sample and step 0).
+    encoder: the point-cloud encoder (``EncoderConfig``: name pointnet | pointbert, preset paper | small).
+    pretrained: a ``pinchbot pretrain --out`` folder (or its encoder.safetensors) whose weights
+        initialise the encoder, or null to train it from scratch.
+    freeze_encoder: keep the encoder's weights fixed (the projection head and U-Net still train).
+    embed_dim: width of the projection head's output, the cloud embedding (paper 512).
+    head_hidden: the head's two hidden widths (reference 1024, 512).
+    unet_preset: "paper" (down dims 256, 512, 1024) or "small" (CPU); fills every U-Net size left null.
+    down_dims, step_embed_dim, kernel_size, n_groups: U-Net sizes (see ``pinchbot.models.unet``).
+    subgoal_weighting: in the sub-goal variant, scale the i-th cloud's embedding (i = 0 the current
+        state, then the sub-goals) by ``subgoal_discount ** i`` as the reference does.
+    subgoal_discount: that factor (reference 0.9), in (0, 1].
+    n_action_steps: actions handed out from each predicted chunk before replanning (paper 4).
+    num_train_timesteps: DDPM training steps (paper 100).
+    beta_schedule: DDPM noise schedule (paper "squaredcos_cap_v2").
+    inference_scheduler: "ddpm" (the full chain) or "ddim" (deterministic, fewer steps).
+    num_inference_steps: denoising steps at inference (<= num_train_timesteps; 100 for DDPM-100).
+    """
+
+    objective: str = "diffusion"
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    pretrained: str | None = None
+    freeze_encoder: bool = False
+    embed_dim: int = 512
+    head_hidden: tuple[int, ...] = (1024, 512)
+    unet_preset: str = "paper"
+    down_dims: tuple[int, ...] | None = None
+    step_embed_dim: int | None = None
+    kernel_size: int | None = None
+    n_groups: int | None = None
+    subgoal_weighting: bool = True
+    subgoal_discount: float = 0.9
+    n_action_steps: int = 4
+    num_train_timesteps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"
+    inference_scheduler: str = "ddpm"
+    num_inference_steps: int = 100
+
+    def __post_init__(self):
+        check(self.objective in OBJECTIVES, f"policy.objective must be one of {OBJECTIVES}, got {self.objective!r}")
+        check(isinstance(self.encoder, EncoderConfig), "policy.encoder must be an encoder section (name, preset, ...)")
+        check(self.pretrained is None or (isinstance(self.pretrained, str) and self.pretrained.strip() != ""),
+              f"policy.pretrained must be a path or null, got {self.pretrained!r}")
+        check(isinstance(self.freeze_encoder, bool), f"policy.freeze_encoder must be true or false, got {self.freeze_encoder!r}")
+        check(_positive_int(self.embed_dim), f"policy.embed_dim must be a positive integer, got {self.embed_dim!r}")
+        self.head_hidden = tuple(self.head_hidden)
+        check(len(self.head_hidden) == 2 and all(_positive_int(w) for w in self.head_hidden),
+              f"policy.head_hidden must be two positive widths, got {self.head_hidden!r}")
+        check(self.unet_preset in UNET_PRESETS,
+              f"policy.unet_preset must be one of {tuple(UNET_PRESETS)}, got {self.unet_preset!r}")
+        for key, value in UNET_PRESETS[self.unet_preset].items():
+            if getattr(self, key) is None:
+                setattr(self, key, value)
+        self.down_dims = tuple(self.down_dims)
+        check(len(self.down_dims) >= 1 and all(_positive_int(d) for d in self.down_dims),
+              f"policy.down_dims must be one or more positive widths, got {self.down_dims!r}")
+        check(_positive_int(self.n_groups), f"policy.n_groups must be a positive integer, got {self.n_groups!r}")
+        check(all(d % self.n_groups == 0 for d in self.down_dims),
+              f"policy.down_dims {self.down_dims} must all be divisible by policy.n_groups ({self.n_groups})")
+        check(_positive_int(self.step_embed_dim) and self.step_embed_dim % 2 == 0,
+              f"policy.step_embed_dim must be a positive even integer, got {self.step_embed_dim!r}")
+        check(_positive_int(self.kernel_size) and self.kernel_size % 2 == 1,
+              f"policy.kernel_size must be a positive odd integer, got {self.kernel_size!r}")
+        check(isinstance(self.subgoal_weighting, bool),
+              f"policy.subgoal_weighting must be true or false, got {self.subgoal_weighting!r}")
+        check(0.0 < self.subgoal_discount <= 1.0,
+              f"policy.subgoal_discount must be in (0, 1], got {self.subgoal_discount!r}")
+        check(_positive_int(self.n_action_steps),
+              f"policy.n_action_steps must be a positive integer, got {self.n_action_steps!r}")
+        check(_positive_int(self.num_train_timesteps),
+              f"policy.num_train_timesteps must be a positive integer, got {self.num_train_timesteps!r}")
+        check(self.beta_schedule in BETA_SCHEDULES,
+              f"policy.beta_schedule must be one of {BETA_SCHEDULES}, got {self.beta_schedule!r}")
+        check(self.inference_scheduler in INFERENCE_SCHEDULERS,
+              f"policy.inference_scheduler must be one of {INFERENCE_SCHEDULERS}, got {self.inference_scheduler!r}")
+        check(_positive_int(self.num_inference_steps) and self.num_inference_steps <= self.num_train_timesteps,
+              f"policy.num_inference_steps must be an integer in [1, policy.num_train_timesteps="
+              f"{self.num_train_timesteps}], got {self.num_inference_steps!r}")
+
+    def check_against(self, data) -> None:
+        """Checks that need the data section (a ``SamplerConfig``)."""
+        factor = 2 ** (len(self.down_dims) - 1)
+        check(data.horizon % factor == 0,
+              f"sampler.horizon ({data.horizon}) must be divisible by {factor} for a U-Net with "
+              f"{len(self.down_dims)} levels (policy.down_dims)")
+        check(self.n_action_steps <= data.horizon,
+              f"policy.n_action_steps ({self.n_action_steps}) must be <= sampler.horizon ({data.horizon})")
+
+
+def _positive_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value > 0

@@ -1,0 +1,165 @@
+"""The PinchBot policy network: shared encoder + projection head + conditional U-Net, and its objectives.
+
+Conditioning (paper Sec. IV; MISSION.md):
+
+* goal variant: ``[state_emb (E), prev_action (8), goal_emb (E)]``;
+* sub-goal variant: ``[prev_action (8), state_emb, subgoal_1_emb, ..., subgoal_S_emb]``, i.e.
+  ``N = S + 1 = (horizon + step) / step`` clouds counting the state; with ``subgoal_weighting`` the
+  i-th cloud's embedding (i = 0 the state) is scaled by ``subgoal_discount ** i``.
+
+State, goal and sub-goal clouds go through ONE encoder and ONE head (a single batched call).
+
+Objectives (``PolicyConfig.objective``):
+
+* ``diffusion``: DDPM (diffusers ``DDPMScheduler``), epsilon prediction, MSE between predicted and
+  true noise at a uniformly drawn step. Sampling runs the chain of a DDPM or DDIM scheduler from
+  Gaussian noise with clipped samples.
+* ``regression`` (ablation): the same U-Net is fed a zero sample and diffusion step 0 (a constant
+  input, so its step embedding is a learned bias) and trained with MSE to the normalised chunk; one
+  forward pass at inference. Using the same network keeps the comparison about the objective only.
+
+All tensors here are normalised (``pinchbot.data.normalizer``); physical units live in ``policy.py``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from pinchbot.frames import ACTION_DIM
+from pinchbot.models.encoders import ProjectionHead, build_encoder
+from pinchbot.models.unet import ConditionalUnet1D
+from pinchbot.policy.config import PolicyConfig
+
+
+def make_noise_scheduler(cfg: PolicyConfig):
+    """The training (DDPM) scheduler: ``num_train_timesteps`` steps, epsilon prediction, clipped samples."""
+    from diffusers import DDPMScheduler
+
+    return DDPMScheduler(
+        num_train_timesteps=cfg.num_train_timesteps,
+        beta_schedule=cfg.beta_schedule,
+        prediction_type="epsilon",
+        clip_sample=True,
+    )
+
+
+def make_inference_scheduler(cfg: PolicyConfig):
+    """DDPM or DDIM (same betas as training) with ``num_inference_steps`` steps already set."""
+    from diffusers import DDIMScheduler
+
+    ddpm = make_noise_scheduler(cfg)
+    if cfg.inference_scheduler == "ddpm":
+        scheduler = ddpm
+    else:
+        # set_alpha_to_one: the last step lands on the clean sample, as in Diffusion Policy's DDIM config.
+        scheduler = DDIMScheduler.from_config(ddpm.config, set_alpha_to_one=True, steps_offset=0)
+    scheduler.set_timesteps(cfg.num_inference_steps)
+    return scheduler
+
+
+class PolicyModel(nn.Module):
+    """Encoder + head + U-Net. ``forward(batch, generator)`` returns the training loss (so DDP wraps it).
+
+    cfg: ``PolicyConfig``; sampler: the ``SamplerConfig`` the model is trained with (horizon,
+    conditioning, number of sub-goals). Pre-trained encoder weights are loaded by the trainer, not here,
+    so a saved run reloads without the pre-training folder.
+    """
+
+    def __init__(self, cfg: PolicyConfig, sampler):
+        super().__init__()
+        cfg.check_against(sampler)
+        self.cfg = cfg
+        self.horizon = sampler.horizon
+        self.conditioning = sampler.conditioning
+        self.n_subgoals = sampler.n_subgoals if sampler.conditioning == "subgoal" else 0
+        self.n_clouds = 2 if self.conditioning == "goal" else 1 + self.n_subgoals
+        self.encoder = build_encoder(cfg.encoder)
+        self.head = ProjectionHead(cfg.encoder.out_dim, cfg.embed_dim, *cfg.head_hidden)
+        self.cond_dim = ACTION_DIM + self.n_clouds * cfg.embed_dim
+        self.unet = ConditionalUnet1D(
+            ACTION_DIM, self.cond_dim, down_dims=cfg.down_dims, step_embed_dim=cfg.step_embed_dim,
+            kernel_size=cfg.kernel_size, n_groups=cfg.n_groups,
+        )
+        weights = [cfg.subgoal_discount**i if cfg.subgoal_weighting else 1.0 for i in range(self.n_clouds)]
+        self.register_buffer("cloud_weights", torch.tensor(weights, dtype=torch.float32), persistent=False)
+        if cfg.freeze_encoder:
+            self.encoder.requires_grad_(False)
+        self.noise_scheduler = make_noise_scheduler(cfg)
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.cfg.freeze_encoder:
+            self.encoder.eval()  # a frozen encoder keeps its normalisation statistics too
+        return self
+
+    # ------------------------------------------------------------------ conditioning
+    def embed(self, clouds: torch.Tensor) -> torch.Tensor:
+        """Normalised clouds (B, N, 3) -> embeddings (B, embed_dim)."""
+        if self.cfg.freeze_encoder:
+            with torch.no_grad():
+                features = self.encoder(clouds)
+        else:
+            features = self.encoder(clouds)
+        return self.head(features)
+
+    def condition(self, batch: dict) -> torch.Tensor:
+        """Batch (``state`` (B,N,3), ``prev_action`` (B,8), ``goal`` (B,N,3) or ``subgoals`` (B,S,N,3)) -> (B, cond_dim)."""
+        state, prev = batch["state"], batch["prev_action"]
+        b = state.shape[0]
+        if self.conditioning == "goal":
+            clouds = torch.stack([state, batch["goal"]], dim=1)
+        else:
+            sub = batch["subgoals"]
+            if sub.ndim != 4 or sub.shape[1] != self.n_subgoals:
+                raise ValueError(
+                    f"subgoals must have shape (B, {self.n_subgoals}, N, 3) for this policy, got {tuple(sub.shape)}"
+                )
+            clouds = torch.cat([state[:, None], sub], dim=1)
+        emb = self.embed(clouds.reshape(-1, *clouds.shape[2:])).reshape(b, self.n_clouds, -1)
+        emb = emb * self.cloud_weights[None, :, None]
+        if self.conditioning == "goal":
+            return torch.cat([emb[:, 0], prev, emb[:, 1]], dim=-1)
+        return torch.cat([prev, emb.reshape(b, -1)], dim=-1)
+
+    # ------------------------------------------------------------------ objectives
+    def forward(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The training loss (scalar) on a normalised batch (``action`` (B, horizon, 8) is the target)."""
+        action = batch["action"]
+        if action.shape[1:] != (self.horizon, ACTION_DIM):
+            raise ValueError(f"action must have shape (B, {self.horizon}, {ACTION_DIM}), got {tuple(action.shape)}")
+        cond = self.condition(batch)
+        if self.cfg.objective == "regression":
+            return F.mse_loss(self.regress(cond), action)
+        b = action.shape[0]
+        noise = torch.randn(action.shape, generator=generator, device=action.device, dtype=action.dtype)
+        steps = torch.randint(0, self.cfg.num_train_timesteps, (b,), generator=generator, device=action.device)
+        noisy = self.noise_scheduler.add_noise(action, noise, steps)
+        return F.mse_loss(self.unet(noisy, steps, cond), noise)
+
+    def regress(self, cond: torch.Tensor) -> torch.Tensor:
+        """Regression objective: condition (B, cond_dim) -> chunk (B, horizon, 8) in one pass."""
+        zeros = torch.zeros(cond.shape[0], self.horizon, ACTION_DIM, device=cond.device, dtype=cond.dtype)
+        return self.unet(zeros, 0, cond)
+
+    # ------------------------------------------------------------------ inference
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor, scheduler=None, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Condition (B, cond_dim) -> normalised chunks (B, horizon, 8).
+
+        Diffusion: start from N(0, I) drawn with ``generator`` (a CPU generator is fine on any device)
+        and denoise with ``scheduler`` (``make_inference_scheduler``; timesteps already set).
+        Regression: one forward pass; ``scheduler`` and ``generator`` are unused.
+        """
+        if self.cfg.objective == "regression":
+            return self.regress(cond)
+        if scheduler is None:
+            scheduler = make_inference_scheduler(self.cfg)
+        shape = (cond.shape[0], self.horizon, ACTION_DIM)
+        gen_device = generator.device if generator is not None else cond.device
+        x = torch.randn(shape, generator=generator, device=gen_device, dtype=cond.dtype).to(cond.device)
+        for t in scheduler.timesteps:
+            eps = self.unet(x, t.to(cond.device), cond)
+            x = scheduler.step(eps, t, x, generator=generator).prev_sample
+        return x

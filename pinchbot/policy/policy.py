@@ -1,0 +1,148 @@
+"""The PinchBot policy at run time: observation in metres -> actions in physical units, with an action queue.
+
+Like LeRobot's policies, ``select_action`` predicts a chunk of ``horizon`` (16) actions, hands out the
+first ``n_action_steps`` (4) one per call, then replans. Observations are dicts of numpy arrays:
+
+* ``point_cloud`` (N, 3) [m], robot base frame: the current state;
+* ``agent_pos`` (8,): the previous action in physical units with gamma (``HOME_ACTION`` at first);
+* ``goal`` (N, 3) [m]: the goal cloud (goal variant);
+* ``subgoals`` (S, N, 3) [m]: the sub-goal clouds (sub-goal variant).
+
+Clouds with more than the policy's ``n_points`` points are subsampled with a fixed, seeded choice of
+indices; fewer points are an error. Sampling noise comes from a ``torch.Generator`` owned by the
+policy, so a policy rebuilt from the same run with the same seed predicts exactly the same chunks.
+Returned actions are physical ``[x, y, z, Rx, Ry, Rz, d, gamma]``; collision projection and the
+workspace clip are the caller's (``pinchbot.control``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+
+from pinchbot.frames import ACTION_DIM, PHYSICAL_ACTION_DIM
+from pinchbot.policy.modeling import PolicyModel, make_inference_scheduler
+from pinchbot.utils.io import validate_cloud
+
+
+class PinchBotPolicy:
+    """``PinchBotPolicy(model, normalizer, sampler_cfg, device="cpu", seed=0)``; usually from ``load_policy``.
+
+    model: a trained ``PolicyModel`` (EMA weights for inference); normalizer: the run's ``Normalizer``;
+    sampler_cfg: the ``SamplerConfig`` it was trained with (horizon, points, conditioning).
+    """
+
+    def __init__(self, model: PolicyModel, normalizer, sampler_cfg, device="cpu", seed: int = 0):
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.normalizer = normalizer
+        self.cfg = model.cfg
+        self.sampler_cfg = sampler_cfg
+        self.n_points = int(sampler_cfg.n_points)
+        self.horizon = int(sampler_cfg.horizon)
+        self.n_action_steps = int(self.cfg.n_action_steps)
+        self.conditioning = sampler_cfg.conditioning
+        self.guidance = sampler_cfg.guidance
+        self.subgoal_step = int(sampler_cfg.subgoal_step)
+        self.n_subgoals = model.n_subgoals
+        self.scheduler = make_inference_scheduler(self.cfg) if self.cfg.objective == "diffusion" else None
+        self._queue: deque = deque()
+        self._point_choice: dict[int, np.ndarray] = {}
+        self.generator = torch.Generator()
+        self.seed = int(seed)
+        self.reset(seed=self.seed)
+
+    # ------------------------------------------------------------------ episode control
+    def reset(self, seed: int | None = None) -> None:
+        """Clear the action queue; with ``seed``, restart the sampling noise from it (None keeps the stream)."""
+        self._queue.clear()
+        if seed is not None:
+            self.seed = int(seed)
+            self.generator.manual_seed(self.seed)
+
+    def set_inference(self, scheduler: str | None = None, num_inference_steps: int | None = None) -> None:
+        """Switch between DDPM and DDIM or change the number of denoising steps (e.g. "ddim", 10)."""
+        from dataclasses import replace
+
+        cfg = replace(self.cfg, inference_scheduler=scheduler or self.cfg.inference_scheduler,
+                      num_inference_steps=num_inference_steps or self.cfg.num_inference_steps)
+        self.cfg = cfg
+        if cfg.objective == "diffusion":
+            self.scheduler = make_inference_scheduler(cfg)
+
+    def select_action(self, observation: dict) -> np.ndarray:
+        """The next action (8,) float64 in physical units with gamma; replans when the queue is empty."""
+        if not self._queue:
+            chunk = self.predict_chunk(observation)
+            self._queue.extend(chunk[: self.n_action_steps])
+        return self._queue.popleft().copy()
+
+    # ------------------------------------------------------------------ prediction
+    def predict_chunk(self, observation: dict) -> np.ndarray:
+        """A full chunk (horizon, 8) float64 in physical units with gamma (does not touch the queue)."""
+        batch = self._observation_batch(observation)
+        with torch.no_grad():
+            cond = self.model.condition(batch)
+            chunk = self.model.sample(cond, self.scheduler, self.generator)[0]
+        return self.normalizer.unnormalize_action(chunk.double().cpu().numpy())
+
+    def embed(self, clouds, batch_size: int = 64) -> np.ndarray:
+        """Clouds (B, N, 3) [m] -> embeddings (B, embed_dim) float32 (encoder + head, e.g. for T-SNE)."""
+        arr = np.asarray(clouds)
+        if arr.ndim == 2:
+            arr = arr[None]
+        if arr.ndim != 3 or arr.shape[-1] != 3:
+            raise ValueError(f"embed: clouds must have shape (B, N, 3), got {arr.shape}")
+        out = []
+        with torch.no_grad():
+            for start in range(0, len(arr), batch_size):
+                part = np.stack([self._cloud(c, f"clouds[{start + i}]") for i, c in enumerate(arr[start:start + batch_size])])
+                out.append(self.model.embed(torch.as_tensor(part, device=self.device)).float().cpu().numpy())
+        return np.concatenate(out, axis=0) if out else np.zeros((0, self.cfg.embed_dim), np.float32)
+
+    # ------------------------------------------------------------------ observation -> normalised tensors
+    def _cloud(self, points, name: str) -> np.ndarray:
+        """(N, 3) [m] -> (n_points, 3) float32 normalised."""
+        pts = validate_cloud(points, name=name)
+        n = len(pts)
+        if n < self.n_points:
+            raise ValueError(f"{name}: has {n} points, the policy needs at least n_points={self.n_points}")
+        if n > self.n_points:
+            if n not in self._point_choice:
+                rng = np.random.default_rng(self.seed)
+                self._point_choice[n] = np.sort(rng.choice(n, self.n_points, replace=False))
+            pts = pts[self._point_choice[n]]
+        return self.normalizer.normalize_cloud(pts).astype(np.float32)
+
+    def _observation_batch(self, obs: dict) -> dict:
+        for key in ("point_cloud", "agent_pos"):
+            if key not in obs:
+                raise ValueError(f"observation is missing {key!r} (has {sorted(obs)})")
+        prev = np.asarray(obs["agent_pos"], dtype=np.float64).reshape(-1)
+        if prev.shape == (PHYSICAL_ACTION_DIM,):
+            prev = np.append(prev, -1.0)
+        if prev.shape != (ACTION_DIM,) or not np.all(np.isfinite(prev)):
+            raise ValueError(f"observation agent_pos must be 8 finite numbers (previous action with gamma), got {prev.tolist()}")
+        # The training samples carry gamma -1 in the previous action (MISSION: HOME_ACTION + gamma -1).
+        prev[PHYSICAL_ACTION_DIM] = -1.0
+
+        def t(a):
+            return torch.as_tensor(np.asarray(a, dtype=np.float32)[None], device=self.device)
+
+        batch = {"state": t(self._cloud(obs["point_cloud"], "observation point_cloud")),
+                 "prev_action": t(self.normalizer.normalize_action(prev))}
+        if self.conditioning == "goal":
+            if "goal" not in obs:
+                raise ValueError("observation is missing 'goal' (the goal cloud), needed by a goal-conditioned policy")
+            batch["goal"] = t(self._cloud(obs["goal"], "observation goal"))
+        else:
+            if "subgoals" not in obs:
+                raise ValueError(f"observation is missing 'subgoals' ({self.n_subgoals}, N, 3), needed by a "
+                                 "sub-goal-conditioned policy")
+            sub = np.asarray(obs["subgoals"])
+            if sub.ndim != 3 or len(sub) != self.n_subgoals:
+                raise ValueError(f"observation subgoals must have shape ({self.n_subgoals}, N, 3), got {sub.shape}")
+            batch["subgoals"] = t(np.stack([self._cloud(c, f"observation subgoals[{i}]") for i, c in enumerate(sub)]))
+        return batch

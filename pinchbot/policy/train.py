@@ -1,0 +1,326 @@
+"""Training a PinchBot policy: ``train_policy(cfg, data, out_dir)`` and its config ``TrainConfig``.
+
+AdamW (lr 1e-4, wd 1e-6), cosine schedule with 500 warm-up steps (diffusers ``get_scheduler``),
+EMA of the weights (diffusers ``EMAModel``, warm-up power 0.75: decay = 1 - (1 + step) ** -0.75,
+capped at ``ema_max_decay``), rotation augmentation on the fly (``TrainingSampler``), tqdm progress,
+CSV + TensorBoard logs and atomic checkpoints (``pinchbot.policy.run_dir``). Runs through Hugging
+Face Accelerate, so ``accelerate launch -m pinchbot.cli train ...`` (or ``accelerate launch
+$(which pinchbot) train ...``) trains on several GPUs / nodes unchanged; on one CPU it runs as is.
+``--resume`` continues from the last checkpoint with the same step, optimiser, LR schedule, EMA and
+random-number states, so an interrupted run finishes exactly as an uninterrupted one would (on one
+process; with several processes the other ranks' data streams are re-seeded from the step).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pinchbot.config import ConfigError, check, load_config, save_config, to_dict
+from pinchbot.data.sampler import SamplerConfig
+from pinchbot.policy import run_dir as rd
+from pinchbot.policy.config import PolicyConfig
+
+LR_SCHEDULES = ("cosine", "linear", "constant", "constant_with_warmup")
+
+
+@dataclass
+class TrainLoopConfig:
+    """The optimisation loop.
+
+    steps: optimiser steps in total (each of ``batch_size`` samples per process).
+    epochs: when set, replaces ``steps`` by ceil(epochs * samples_per_epoch / (batch_size * processes)),
+        an epoch being one sample per (episode, rotation copy), as in the reference (3600 per epoch for
+        20 demonstrations x 180 rotations).
+    batch_size: samples per step and process (reference 8).
+    lr, weight_decay: AdamW (1e-4, 1e-6). lr_scheduler: diffusers schedule name ("cosine").
+    warmup_steps: linear LR warm-up steps (500).
+    ema_power: EMA warm-up power (0.75). ema_max_decay: the EMA decay's cap (0.9999).
+    grad_clip_norm: clip the gradient norm to this value, or null for no clipping.
+    checkpoint_every: steps between checkpoints (a killed run loses at most this many steps).
+    log_every: steps between CSV / TensorBoard rows (mean loss since the last row).
+    seed: seeds weights, data order, rotations, diffusion noise.
+    device: "auto" (GPU when Accelerate finds one), "cpu" or "cuda".
+    """
+
+    steps: int = 1000
+    epochs: float | None = None
+    batch_size: int = 8
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    lr_scheduler: str = "cosine"
+    warmup_steps: int = 500
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
+    grad_clip_norm: float | None = None
+    checkpoint_every: int = 1000
+    log_every: int = 10
+    seed: int = 0
+    device: str = "auto"
+
+    def __post_init__(self):
+        check(_pos_int(self.steps), f"train.steps must be a positive integer, got {self.steps!r}")
+        check(self.epochs is None or self.epochs > 0, f"train.epochs must be positive or null, got {self.epochs!r}")
+        check(_pos_int(self.batch_size), f"train.batch_size must be a positive integer, got {self.batch_size!r}")
+        check(self.lr > 0, f"train.lr must be positive, got {self.lr!r}")
+        check(self.weight_decay >= 0, f"train.weight_decay must be >= 0, got {self.weight_decay!r}")
+        check(self.lr_scheduler in LR_SCHEDULES,
+              f"train.lr_scheduler must be one of {LR_SCHEDULES}, got {self.lr_scheduler!r}")
+        check(isinstance(self.warmup_steps, int) and self.warmup_steps >= 0,
+              f"train.warmup_steps must be an integer >= 0, got {self.warmup_steps!r}")
+        check(self.ema_power > 0, f"train.ema_power must be positive, got {self.ema_power!r}")
+        check(0.0 <= self.ema_max_decay < 1.0, f"train.ema_max_decay must be in [0, 1), got {self.ema_max_decay!r}")
+        check(self.grad_clip_norm is None or self.grad_clip_norm > 0,
+              f"train.grad_clip_norm must be positive or null, got {self.grad_clip_norm!r}")
+        check(_pos_int(self.checkpoint_every),
+              f"train.checkpoint_every must be a positive integer, got {self.checkpoint_every!r}")
+        check(_pos_int(self.log_every), f"train.log_every must be a positive integer, got {self.log_every!r}")
+        check(isinstance(self.seed, int) and self.seed >= 0, f"train.seed must be an integer >= 0, got {self.seed!r}")
+        check(self.device in ("auto", "cpu", "cuda"), f"train.device must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
+
+    def total_steps(self, samples_per_epoch: int, n_processes: int = 1) -> int:
+        if self.epochs is None:
+            return self.steps
+        return max(1, math.ceil(self.epochs * samples_per_epoch / (self.batch_size * n_processes)))
+
+
+@dataclass
+class TrainConfig:
+    """Everything a run needs: ``sampler`` (data / variant), ``policy`` (network), ``train`` (loop).
+
+    The presets ``paper`` and ``cpu-small`` are YAML files in ``pinchbot/configs``;
+    ``load_config(TrainConfig, "cpu-small", ["sampler.guidance=progress"])`` builds one.
+    """
+
+    sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    train: TrainLoopConfig = field(default_factory=TrainLoopConfig)
+
+    def __post_init__(self):
+        self.policy.check_against(self.sampler)
+
+
+def _pos_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value > 0
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def _check_same_run(saved: TrainConfig, cfg: TrainConfig, run: Path) -> None:
+    a, b = _flat(to_dict(saved)), _flat(to_dict(cfg))
+    diff = [k for k in sorted(set(a) | set(b)) if k != "train.device" and a.get(k) != b.get(k)]
+    if diff:
+        shown = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:6])
+        raise ConfigError(f"{run} holds a run with a different config ({shown}); resume it with the same "
+                          "config or train into a new --out")
+
+
+def _episodes(data):
+    if isinstance(data, (str, Path)):
+        from pinchbot.data.store import read_episodes
+
+        return read_episodes(data), str(data)
+    episodes = list(data)
+    return episodes, f"<{len(episodes)} episodes in memory>"
+
+
+def _accelerator(device: str):
+    from accelerate import Accelerator
+
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError("train.device is 'cuda' but no CUDA device is available; use 'auto' or 'cpu'")
+    return Accelerator(cpu=device == "cpu")
+
+
+def train_policy(cfg: TrainConfig, data_path, out_dir, resume: bool = True, progress: bool = True,
+                 stop_after_steps: int | None = None) -> Path:
+    """Train into ``out_dir`` and return it.
+
+    data_path: an episode store (PATH.zarr) or a list of ``Episode``. resume: continue the run already
+    in ``out_dir`` (same config required); a finished run is returned as is. Without resume an existing
+    run is an error. stop_after_steps: checkpoint and return after this many steps of this call (for
+    time-boxed jobs); run again to continue.
+    """
+    import torch
+    from diffusers.optimization import get_scheduler
+    from diffusers.training_utils import EMAModel
+
+    from pinchbot.data.normalizer import Normalizer
+    from pinchbot.data.sampler import TrainingSampler
+    from pinchbot.policy.modeling import PolicyModel
+    from pinchbot.utils.checkpoint import load_state_dict_checked
+    from pinchbot.utils.io import atomic_write_text
+
+    out = Path(out_dir)
+    existing = (out / rd.CONFIG).exists()
+    if existing:
+        if not resume:
+            raise ValueError(f"{out} already holds a training run; resume it (--resume) or choose a new --out")
+        _check_same_run(load_config(TrainConfig, out / rd.CONFIG), cfg, out)
+        info = rd.read_run_info(out)
+        if info and info.get("finished"):
+            return out
+    episodes, data_name = _episodes(data_path)
+    if not episodes:
+        raise ValueError(f"{data_name}: no episodes to train on")
+    tc = cfg.train
+    accelerator = _accelerator(tc.device)
+    device, rank, main = accelerator.device, accelerator.process_index, accelerator.is_main_process
+
+    torch.manual_seed(tc.seed)
+    normalizer = (Normalizer.from_json((out / rd.NORMALIZER).read_text()) if (out / rd.NORMALIZER).exists()
+                  else Normalizer.fit(episodes, rotation_step_deg=cfg.sampler.rotation_step_deg))
+    sampler = TrainingSampler(episodes, normalizer, cfg.sampler, device=device, seed=tc.seed)
+    samples_per_epoch = len(episodes) * sampler.n_rotations
+    total = tc.total_steps(samples_per_epoch, accelerator.num_processes)
+
+    model = PolicyModel(cfg.policy, cfg.sampler).to(device)
+    resuming = existing and (out / rd.CHECKPOINT / rd.STATE).exists()
+    if cfg.policy.pretrained and not resuming:
+        from pinchbot.models.encoders import load_pretrained_encoder
+
+        load_pretrained_encoder(model.encoder, cfg.policy.pretrained, cfg.policy.encoder)
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay)
+    lr_schedule = get_scheduler(tc.lr_scheduler, optimizer, num_warmup_steps=tc.warmup_steps,
+                                num_training_steps=total)
+    ema = EMAModel(model.parameters(), decay=tc.ema_max_decay, use_ema_warmup=True, power=tc.ema_power)
+    g_data = torch.Generator().manual_seed(tc.seed * 7919 + 1 + rank)
+    g_noise = torch.Generator(device=device).manual_seed(tc.seed * 7919 + 2 + rank)
+
+    step = 0
+    if resuming:
+        raw, _, state = rd.load_checkpoint(out)
+        load_state_dict_checked(model, raw, what=f"{out / rd.CHECKPOINT / rd.MODEL}")
+        optimizer.load_state_dict(state["optimizer"])
+        lr_schedule.load_state_dict(state["lr_scheduler"])
+        ema.load_state_dict(state["ema"])
+        ema.to(device)
+        step = int(state["step"])
+        rng = state["rng"]
+        torch.set_rng_state(rng["torch"])
+        if rank == 0:
+            g_data.set_state(rng["data"])
+            g_noise.set_state(rng["noise"].to(g_noise.get_state().device))
+        else:
+            g_data.manual_seed(tc.seed * 7919 + 1 + rank + 104729 * step)
+            g_noise.manual_seed(tc.seed * 7919 + 2 + rank + 104729 * step)
+    elif main:
+        save_config(cfg, out / rd.CONFIG)
+        atomic_write_text(out / rd.NORMALIZER, normalizer.to_json() + "\n")
+    info = {"step": step, "total_steps": total, "finished": False, "data": data_name,
+            "episodes": len(episodes), "samples_per_epoch": samples_per_epoch}
+    if main:
+        rd.write_run_info(out, info)
+
+    model, optimizer = accelerator.prepare(model, optimizer)
+    unwrapped = accelerator.unwrap_model(model)
+    logger = _Logger(out, step, enabled=main)
+
+    def checkpoint() -> None:
+        accelerator.wait_for_everyone()
+        if not main:
+            return
+        raw = {k: v.detach().clone() for k, v in unwrapped.state_dict().items()}
+        ema.store(unwrapped.parameters())
+        ema.copy_to(unwrapped.parameters())
+        ema_state = {k: v.detach().clone() for k, v in unwrapped.state_dict().items()}
+        ema.restore(unwrapped.parameters())
+        state = {"step": step, "optimizer": optimizer.state_dict(), "lr_scheduler": lr_schedule.state_dict(),
+                 "ema": ema.state_dict(),
+                 "rng": {"torch": torch.get_rng_state(), "data": g_data.get_state(), "noise": g_noise.get_state()}}
+        rd.save_checkpoint(out, raw, ema_state, state, step)
+        logger.flush()
+        rd.write_run_info(out, {**info, "step": step, "finished": step >= total})
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, initial=step, desc=f"train {out.name}", disable=not (progress and main), dynamic_ncols=True)
+    stop_at = total if stop_after_steps is None else min(total, step + int(stop_after_steps))
+    t0 = time.perf_counter()
+    try:
+        while step < stop_at:
+            model.train()
+            batch = sampler.sample_batch(tc.batch_size, generator=g_data)
+            loss = model(batch, generator=g_noise)
+            accelerator.backward(loss)
+            if tc.grad_clip_norm is not None:
+                accelerator.clip_grad_norm_(params, tc.grad_clip_norm)
+            optimizer.step()
+            lr_schedule.step()
+            optimizer.zero_grad(set_to_none=True)
+            ema.step(unwrapped.parameters())
+            step += 1
+            loss_value = float(loss.detach())
+            logger.add(loss_value)
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss_value:.4f}", refresh=False)
+            if step % tc.log_every == 0 or step == stop_at:
+                logger.row(step, lr_schedule.get_last_lr()[0], time.perf_counter() - t0)
+            if step % tc.checkpoint_every == 0 or step == stop_at:
+                checkpoint()
+    finally:
+        bar.close()
+        logger.close()
+    return out
+
+
+class _Logger:
+    """Mean loss per ``log_every`` steps to ``log.csv`` and TensorBoard (main process only).
+
+    On resume, CSV rows and TensorBoard events past the resumed step (written after the last
+    checkpoint of a killed run) are dropped, so the curves have no duplicates.
+    """
+
+    def __init__(self, out: Path, step: int, enabled: bool):
+        self.enabled, self.losses, self.path = enabled, [], out / rd.LOG_CSV
+        self.writer = None
+        if not enabled:
+            return
+        rows = self.path.read_text().splitlines()[1:] if self.path.exists() else []
+        kept = [r for r in rows if r and int(r.split(",")[0]) <= step]
+        from pinchbot.utils.io import atomic_write_text
+
+        atomic_write_text(self.path, "\n".join(["step,loss,lr,elapsed_s", *kept]) + "\n")
+        self.file = open(self.path, "a")  # noqa: SIM115 (kept open for the run, closed in close())
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(out / rd.TENSORBOARD), purge_step=step)
+        except ImportError:  # tensorboard is a dependency, but the CSV log is enough to train
+            self.writer = None
+
+    def add(self, loss: float) -> None:
+        self.losses.append(loss)
+
+    def row(self, step: int, lr: float, elapsed_s: float) -> None:
+        if not self.enabled or not self.losses:
+            return
+        mean = sum(self.losses) / len(self.losses)
+        self.losses = []
+        self.file.write(f"{step},{mean:.6g},{lr:.6g},{elapsed_s:.2f}\n")
+        if self.writer is not None:
+            self.writer.add_scalar("train/loss", mean, step)
+            self.writer.add_scalar("train/lr", lr, step)
+
+    def flush(self) -> None:
+        if self.enabled:
+            self.file.flush()
+            if self.writer is not None:
+                self.writer.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.file.close()
+            if self.writer is not None:
+                self.writer.close()

@@ -1,0 +1,109 @@
+"""The augmented data are physically consistent: replaying a demonstration's rotated actions in the
+clay world reproduces the rotated states (paper Sec. III-D; MISSION.md bug 1 rotated clouds only)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+world_mod = pytest.importorskip("pinchbot.sim.world")
+
+from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np  # noqa: E402
+from pinchbot.eval.metrics import chamfer_distance  # noqa: E402
+from pinchbot.frames import STAGE_CENTER_XY_M  # noqa: E402
+
+DENSE = 50_000  # points per dense sample; two independent samples of one surface differ by ~0.6 mm CD
+TOLERANCE_MM = 1.5
+HEIGHT_M = 0.06
+
+
+def demonstration_actions() -> np.ndarray:
+    """A demonstration's actions: the scripted demonstrator's when it exists, else pinches around the wall."""
+    try:
+        from pinchbot.sim.demonstrator import demonstrate
+    except ImportError:
+        r = world_mod.cylinder_radius_m(HEIGHT_M, world_mod.SimConfig().volume_m3)
+        phi = np.deg2rad(20.0 + 30.0 * np.arange(8))
+        return np.stack(
+            [
+                STAGE_CENTER_XY_M[0] + r * np.cos(phi),
+                STAGE_CENTER_XY_M[1] + r * np.sin(phi),
+                np.full(8, 0.13),
+                np.full(8, 5.0),
+                np.zeros(8),
+                np.rad2deg(phi) - 90.0,
+                np.full(8, 0.012),
+            ],
+            axis=-1,
+        )
+    return demonstrate(height_m=HEIGHT_M, diameter_m=0.10, seed=3).actions.astype(np.float64)
+
+
+def executable_prefix(actions: np.ndarray) -> tuple[float, int]:
+    """(angle, n): an augmentation angle (2-degree steps, at least 10 deg off the voxel grid's
+    90-degree symmetries, as close to 180 deg as possible so that rotating matters) whose rotated
+    actions stay executable longest, and how many leading actions that is. A rotated Rz in the
+    wrist's gap (207, 243) deg is clipped to the window edge, so from there on the rotated data are
+    only approximately the rotated pinches; the claim is checked on the exact part."""
+    scored = []
+    for angle in np.arange(2.0, 360.0, 2.0):
+        if not 10.0 <= angle % 90.0 <= 80.0:
+            continue
+        rz = np.remainder(actions[:, 5] + angle, 360.0)
+        clipped = [bool(world_mod.clip_to_workspace(a)[1]) for a in rotate_actions_np(actions, angle)]
+        bad = ((rz > 207.0) & (rz < 243.0)) | np.array(clipped)
+        n = int(np.argmax(bad)) if bad.any() else len(actions)
+        scored.append((-n, abs(angle - 180.0), float(angle)))
+    n, _, angle = min(scored)
+    if -n < 5:
+        pytest.skip("no augmentation angle keeps 5 rotated actions executable")
+    return angle, -n
+
+
+def replay(actions: np.ndarray) -> list[np.ndarray]:
+    world = world_mod.ClayWorld(world_mod.SimConfig(), seed=0)
+    world.reset(height_m=HEIGHT_M)
+    dense = []
+    for k, a in enumerate(actions):
+        world.pinch(a)
+        dense.append(world.sample_surface(DENSE, seed=1000 + k))
+    return dense
+
+
+@pytest.fixture(scope="module")
+def replays():
+    actions = demonstration_actions()
+    angle, n = executable_prefix(actions)
+    actions = actions[:n]
+    original = replay(actions)
+    rotated = replay(rotate_actions_np(actions, angle))
+    return angle, original, rotated
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "simulator property, not the augmentation: the voxel clay's push/flow is not rotation-equivariant "
+        "to 1.5 mm (measured with 50k-point samples: 1.7 mm after the first pinch of the seed-3 "
+        "demonstration rotated by 246 deg, 2.6 mm after 21; 1.8 mm at 1.25 mm cells too; the clay is "
+        "pushed to different heights). Remove this marker once the sim meets it."
+    ),
+)
+def test_rotated_actions_replayed_in_the_simulator_reproduce_the_rotated_states(replays):
+    angle, original, rotated = replays
+    cd_mm = [chamfer_distance(rotate_cloud_np(a, angle), b) * 1000 for a, b in zip(original, rotated)]
+    assert max(cd_mm) <= TOLERANCE_MM, (
+        f"rotation by {angle} deg: CD per step [mm] {np.round(cd_mm, 2).tolist()}"
+    )
+
+
+def test_rotating_actions_with_clouds_is_consistent_where_the_reference_augmentation_is_not(replays):
+    """Rotated actions reproduce the rotated states far better than the reference's augmentation
+    (clouds rotated, actions not) or a rotation in the wrong sense."""
+    angle, original, rotated = replays
+    for k in (0, len(original) // 2, len(original) - 1):
+        ours = chamfer_distance(rotate_cloud_np(original[k], angle), rotated[k]) * 1000
+        reference = chamfer_distance(rotate_cloud_np(original[k], angle), original[k]) * 1000
+        wrong_sense = chamfer_distance(rotate_cloud_np(original[k], -angle), rotated[k]) * 1000
+        assert ours < 4.0, f"step {k}: rotated replay CD {ours:.2f} mm"
+        assert reference > 1.5 * ours and wrong_sense > 1.5 * ours, (k, ours, reference, wrong_sense)

@@ -1,0 +1,226 @@
+"""Training samples: gamma (binary / progress), sub-goal clamping, previous action, rotation of
+clouds AND actions, normalisation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pinchbot.config import ConfigError
+from pinchbot.data.augmentation import rotate_actions_np, rotate_episode
+from pinchbot.data.normalizer import Normalizer
+from pinchbot.data.sampler import SamplerConfig, TrainingSampler
+from pinchbot.data.synthetic import synthetic_episode
+from pinchbot.frames import HOME_ACTION, RZ_WINDOW_DEG, STAGE_CENTER_XY_M
+
+N = 256
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    return [synthetic_episode(n, n_points=N, seed=i) for i, n in enumerate((5, 12, 21, 27))]
+
+
+@pytest.fixture(scope="module")
+def norm(episodes):
+    return Normalizer.fit(episodes, rotation_step_deg=2.0)
+
+
+def sampler(episodes, norm, **kw):
+    return TrainingSampler(episodes, norm, SamplerConfig(n_points=N, **kw))
+
+
+def all_samples(s, angles=None):
+    idx = torch.arange(len(s))
+    return idx, s.get_batch(idx, angles)
+
+
+def test_binary_gamma_is_plus_one_exactly_once_per_episode_at_its_last_action(episodes, norm):
+    s = sampler(episodes, norm, rotation_step_deg=0.0)
+    idx, b = all_samples(s)
+    gamma = b["action"][..., 7].numpy()
+    assert set(np.unique(gamma)) <= {-1.0, 1.0}
+    assert (b["prev_action"][:, 7] == -1).all()
+    for i in idx.tolist():
+        e, t = s.episode_and_step(i)
+        T = episodes[e].length
+        real = np.arange(t, t + s.cfg.horizon) <= T - 1  # window entries that are real actions
+        g = gamma[i]
+        expected = np.where(np.arange(t, t + s.cfg.horizon) >= T - 1, 1.0, -1.0)
+        assert np.array_equal(g, expected), (e, t)
+        # +1 among real actions only where the window contains the episode's last action
+        assert (g[real] == 1).sum() == (1 if t + s.cfg.horizon > T - 1 else 0)
+    # over an episode, the real action at each index t carries +1 only at t = T-1
+    for e in range(len(episodes)):
+        first = [i for i in idx.tolist() if s.episode_and_step(i)[0] == e]
+        assert (gamma[first, 0] == 1).sum() == 1 and gamma[first[-1], 0] == 1
+
+
+def test_progress_gamma_is_monotone_from_minus_one_to_plus_one(episodes, norm):
+    s = sampler(episodes, norm, guidance="progress", rotation_step_deg=0.0)
+    idx, b = all_samples(s)
+    gamma = b["action"][..., 7].numpy()
+    for e, ep in enumerate(episodes):
+        rows = [i for i in idx.tolist() if s.episode_and_step(i)[0] == e]
+        per_step = gamma[rows, 0]  # gamma of the action at t, t = 0 .. T-1
+        assert np.allclose(per_step, np.linspace(-1, 1, ep.length), atol=1e-6)
+        assert np.all(np.diff(gamma[rows], axis=1) >= 0)  # within each window too (padding stays at +1)
+
+
+def test_subgoal_windows_clamp_to_the_final_state_never_past_it(episodes, norm):
+    s = sampler(episodes, norm, conditioning="subgoal", rotation_step_deg=0.0)
+    assert s.cfg.n_subgoals == 2
+    idx, b = all_samples(s)
+    assert b["subgoals"].shape == (len(s), 2, N, 3)
+    for i in idx.tolist():
+        e, t = s.episode_and_step(i)
+        clouds = norm.normalize_cloud(episodes[e].clouds)
+        T = episodes[e].length
+        for j in range(2):
+            want = clouds[min(t + (j + 1) * 8, T)]
+            assert np.allclose(b["subgoals"][i, j].numpy(), want, atol=1e-6), (e, t, j)
+        assert np.allclose(b["goal"][i].numpy(), clouds[T], atol=1e-6)
+        assert np.allclose(b["state"][i].numpy(), clouds[t], atol=1e-6)
+
+
+def test_previous_action_is_home_at_the_start_and_chunks_repeat_the_last_action(episodes, norm):
+    s = sampler(episodes, norm, rotation_step_deg=0.0)
+    idx, b = all_samples(s)
+    for i in idx.tolist():
+        e, t = s.episode_and_step(i)
+        acts = episodes[e].actions
+        prev = HOME_ACTION[:7] if t == 0 else acts[t - 1]
+        assert np.allclose(norm.unnormalize_action(b["prev_action"][i].numpy())[:7], prev, atol=1e-5)
+        want = acts[np.minimum(np.arange(t, t + 16), len(acts) - 1)]
+        assert np.allclose(norm.unnormalize_action(b["action"][i].numpy())[:, :7], want, atol=1e-5)
+
+
+def test_rotation_augmentation_rotates_actions_with_clouds(episodes, norm):
+    s = sampler(episodes, norm, conditioning="subgoal", rotation_step_deg=2.0)
+    idx = torch.arange(len(s))
+    angles = (torch.arange(len(s)) * 37 % 180).float() * 2.0
+    b = s.get_batch(idx, angles)
+    for i in idx.tolist()[::3]:
+        e, t = s.episode_and_step(i)
+        rot = rotate_episode(episodes[e], float(angles[i]))
+        T = rot.length
+        assert np.allclose(norm.unnormalize_cloud(b["state"][i].numpy()), rot.clouds[t], atol=2e-6)
+        assert np.allclose(norm.unnormalize_cloud(b["goal"][i].numpy()), rot.clouds[T], atol=2e-6)
+        assert np.allclose(
+            norm.unnormalize_cloud(b["subgoals"][i, 0].numpy()), rot.clouds[min(t + 8, T)], atol=2e-6
+        )
+        chunk = norm.unnormalize_action(b["action"][i].numpy())[:, :7]
+        assert np.allclose(chunk, rot.actions[np.minimum(np.arange(t, t + 16), T - 1)], atol=1e-4)
+        prev = norm.unnormalize_action(b["prev_action"][i].numpy())[:7]
+        want_prev = (
+            rotate_actions_np(HOME_ACTION[:7].astype(np.float64), float(angles[i]))
+            if t == 0
+            else rot.actions[t - 1]
+        )
+        assert np.allclose(prev, want_prev, atol=1e-4)
+
+
+def test_rotation_moves_the_pinch_with_the_clay(episodes):
+    """The pinch keeps its place relative to the clay: same distance to the stage axis, polar angle
+    and Rz both advance by the rotation; z, Rx, Ry, d unchanged; Rz stays in the window."""
+    ep = episodes[-1]
+    for angle in (2.0, 90.0, 178.0, 358.0):
+        rot = rotate_episode(ep, angle)
+        c = np.asarray(STAGE_CENTER_XY_M)
+        r0, r1 = np.linalg.norm(ep.actions[:, :2] - c, axis=1), np.linalg.norm(rot.actions[:, :2] - c, axis=1)
+        assert np.allclose(r0, r1, atol=1e-6)
+        phi0 = np.arctan2(*(ep.actions[:, :2] - c).T[::-1])
+        phi1 = np.arctan2(*(rot.actions[:, :2] - c).T[::-1])
+        assert np.allclose(np.remainder(np.rad2deg(phi1 - phi0) - angle + 180, 360) - 180, 0, atol=1e-3)
+        assert np.array_equal(rot.actions[:, [2, 3, 4, 6]], ep.actions[:, [2, 3, 4, 6]])
+        assert np.all((rot.actions[:, 5] >= RZ_WINDOW_DEG[0]) & (rot.actions[:, 5] <= RZ_WINDOW_DEG[1]))
+        in_window = ~(
+            (np.remainder(ep.actions[:, 5] + angle, 360) > 207)
+            & (np.remainder(ep.actions[:, 5] + angle, 360) < 243)
+        )
+        d = np.remainder(rot.actions[in_window, 5] - ep.actions[in_window, 5] - angle + 180, 360) - 180
+        assert np.allclose(d, 0, atol=1e-3)
+        assert np.allclose(
+            np.linalg.norm(rot.clouds[..., :2] - c, axis=-1),
+            np.linalg.norm(ep.clouds[..., :2] - c, axis=-1),
+            atol=1e-6,
+        )
+
+
+def test_random_batches_are_seeded_and_cover_rotations(episodes, norm):
+    a = sampler(episodes, norm).sample_batch(32, generator=torch.Generator().manual_seed(5))
+    b = sampler(episodes, norm).sample_batch(32, generator=torch.Generator().manual_seed(5))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    s = sampler(episodes, norm)
+    assert len(s) == sum(ep.length for ep in episodes) and s.n_rotations == 180
+    for v in s.sample_batch(8).values():
+        assert v.dtype == torch.float32 and torch.isfinite(v).all()
+
+
+def test_fewer_points_than_stored_picks_a_subset(episodes, norm):
+    s = TrainingSampler(episodes, norm, SamplerConfig(n_points=64))
+    b = s.sample_batch(4)
+    assert b["state"].shape == (4, 64, 3) and b["goal"].shape == (4, 64, 3)
+    with pytest.raises(ValueError, match="n_points"):
+        TrainingSampler(episodes, norm, SamplerConfig(n_points=N + 1))
+
+
+def test_sampler_warns_when_normaliser_does_not_cover_augmentation(episodes):
+    with pytest.warns(UserWarning, match="rotation_step_deg"):
+        TrainingSampler(episodes, Normalizer.fit(episodes), SamplerConfig(n_points=N))
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("horizon", 0),
+        ("guidance", "linear"),
+        ("conditioning", "image"),
+        ("rotation_step_deg", -2.0),
+        ("subgoal_step", 0),
+        ("n_points", 0),
+    ],
+)
+def test_sampler_config_rejects_bad_values_by_name(field, value):
+    with pytest.raises(ConfigError, match=field):
+        SamplerConfig(**{field: value})
+
+
+def test_normaliser_maps_actions_to_unit_range_and_back(episodes, norm):
+    acts = np.concatenate([ep.actions for ep in episodes])
+    plain = Normalizer.fit(episodes)
+    n = plain.normalize_action(acts)
+    assert np.allclose(n.min(0), -1, atol=1e-6) and np.allclose(n.max(0), 1, atol=1e-6)
+    a8 = np.concatenate([acts, np.full((len(acts), 1), 0.3, np.float32)], axis=1)
+    n8 = plain.normalize_action(a8)
+    assert np.all(n8[:, 7] == np.float32(0.3))  # gamma passes through
+    assert np.allclose(plain.unnormalize_action(n8), a8, atol=1e-5)
+    t = torch.as_tensor(a8)
+    assert torch.allclose(plain.unnormalize_action(plain.normalize_action(t)), t, atol=1e-5)
+    p = episodes[0].clouds[0]
+    assert np.allclose(plain.normalize_cloud(p), (p - np.array([0.630, -0.0054, 0.074])) * 10, atol=1e-6)
+    assert np.allclose(plain.unnormalize_cloud(plain.normalize_cloud(p)), p, atol=1e-6)
+
+
+def test_normaliser_zero_range_dimension_does_not_divide_by_zero():
+    ep = synthetic_episode(6, n_points=16)
+    ep.actions[:, 6] = 0.012
+    n = Normalizer.fit([ep])
+    out = n.normalize_action(ep.actions)
+    assert np.all(np.isfinite(out)) and np.allclose(out[:, 6], 0.0)
+    assert np.allclose(n.unnormalize_action(out), ep.actions, atol=1e-6)
+
+
+def test_normaliser_statistics_survive_state_dict_and_json(norm, tmp_path):
+    from pinchbot.utils.checkpoint import load_weights, save_weights
+
+    save_weights(tmp_path / "n.safetensors", norm.state_dict())
+    tensors, _ = load_weights(tmp_path / "n.safetensors")
+    for other in (Normalizer.from_state_dict(tensors), Normalizer.from_json(norm.to_json())):
+        assert np.array_equal(other.action_min, norm.action_min) and np.array_equal(
+            other.action_max, norm.action_max
+        )
+        assert np.array_equal(other.cloud_center, norm.cloud_center) and other.cloud_scale == norm.cloud_scale
+    with pytest.raises(ValueError, match="7 entries"):
+        Normalizer(np.zeros(6), np.ones(6))
