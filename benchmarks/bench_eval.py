@@ -5,8 +5,9 @@
 
 Without ``--run`` a ``cpu-small`` PointNet policy (DDIM inference) is trained for a few steps on
 four demonstrations into a temporary folder (the throughput does not depend on how well it is
-trained, only on its size; an untrained policy rarely stops by itself, so the loop cap is set to
-the demonstrations' typical length, 25 actions). Prints episodes per hour and seconds per action.
+trained, only on its size). Every episode runs exactly 25 actions (about a demonstration's length:
+gamma threshold 0.999, cap 25), so the figures do not depend on when a half-trained policy stops.
+Prints episodes per hour and seconds per action (planning and pinch + observation separately).
 """
 
 from __future__ import annotations
@@ -30,7 +31,9 @@ def small_policy(tmp: Path) -> Path:
         TrainConfig,
         "cpu-small",
         [
-            "train.steps=10",
+            "train.steps=5",
+            "train.batch_size=4",
+            "train.warmup_steps=1",
             "policy.encoder.name=pointnet",
             "policy.inference_scheduler=ddim",
             "policy.num_inference_steps=10",
@@ -43,7 +46,12 @@ def throughput(run: Path, episodes: int, workers: int, tmp: Path) -> dict:
     from pinchbot.control.rollout import RolloutConfig
     from pinchbot.eval.runner import EvalConfig, evaluate
 
-    cfg = EvalConfig(goals_cm=(10.0,), runs=episodes, workers=workers, rollout=RolloutConfig(max_actions=25))
+    cfg = EvalConfig(
+        goals_cm=(10.0,),
+        runs=episodes,
+        workers=workers,
+        rollout=RolloutConfig(max_actions=25, gamma_threshold=0.999),
+    )
     cache = tmp / "goals"
     # Goals first (demonstrations of the goals, cached), so only the closed-loop episodes are timed.
     evaluate(

@@ -45,7 +45,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pinchbot {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"\npinchbot {args.command}: interrupted; finished work is kept, run again to resume", file=sys.stderr)
+        print(
+            f"\npinchbot {args.command}: interrupted; finished work is kept, run again to resume",
+            file=sys.stderr,
+        )
         return 130
 
 

@@ -35,7 +35,9 @@ def read_yaml_source(source: str | Path | None) -> dict:
     if not path.suffix and (PRESET_DIR / f"{source}.yaml").exists():
         path = PRESET_DIR / f"{source}.yaml"
     if not path.exists():
-        raise ConfigError(f"config {source!r} is neither a preset ({', '.join(preset_names())}) nor a YAML file")
+        raise ConfigError(
+            f"config {source!r} is neither a preset ({', '.join(preset_names())}) nor a YAML file"
+        )
     data = yaml.safe_load(path.read_text()) or {}
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a mapping at the top level")

@@ -78,9 +78,27 @@ def test_a_folder_holding_another_evaluation_is_refused(first_eval, goal_cache):
 
 def test_a_killed_evaluation_resumes_without_redoing_finished_episodes(first_eval, goal_cache, tmp_path):
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "pinchbot.cli", "eval", "--policy", "demonstrator", "--goals", "8,10", "--runs", "1",
-           "--heights", "0.06", "--max-actions", "40", "--out", str(out), "--goal-cache", str(goal_cache),
-           "--no-figures"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pinchbot.cli",
+        "eval",
+        "--policy",
+        "demonstrator",
+        "--goals",
+        "8,10",
+        "--runs",
+        "1",
+        "--heights",
+        "0.06",
+        "--max-actions",
+        "40",
+        "--out",
+        str(out),
+        "--goal-cache",
+        str(goal_cache),
+        "--no-figures",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -100,7 +118,9 @@ def test_a_killed_evaluation_resumes_without_redoing_finished_episodes(first_eva
     assert _strip(resumed) == _strip(sorted(load_episodes(first_eval[0]), key=lambda r: r["goal_cm"]))
 
 
-def test_table_one_has_the_papers_rows_and_columns_and_reads_every_number_from_episode_files(first_eval, tmp_path):
+def test_table_one_has_the_papers_rows_and_columns_and_reads_every_number_from_episode_files(
+    first_eval, tmp_path
+):
     src, _ = first_eval
     a, b = tmp_path / "a", tmp_path / "b"
     shutil.copytree(src, a)
@@ -120,8 +140,9 @@ def test_table_one_has_the_papers_rows_and_columns_and_reads_every_number_from_e
     path.write_text(json.dumps(rec))
     table = results_table(rows, goals_cm=(8, 10))
     assert table.cells[(1, "10 cm", "cd")].mean == pytest.approx(123.4)
-    assert table.cells[(0, "10 cm", "cd")].mean == pytest.approx(json.loads(
-        (a / "episodes" / "goal100mm_run0.json").read_text())["final"]["cd_mm"])
+    assert table.cells[(0, "10 cm", "cd")].mean == pytest.approx(
+        json.loads((a / "episodes" / "goal100mm_run0.json").read_text())["final"]["cd_mm"]
+    )
     assert "123.4 ± 0.0" in table.markdown()
     csv_text = table.csv()
     assert csv_text.splitlines()[0].startswith("encoder,variant,8cm_cd_mean,8cm_cd_std,8cm_cd_n")
@@ -135,3 +156,42 @@ def test_eval_figures_are_written(first_eval):
     names = {p.name for p in paths}
     assert {"curves.png", "shapes.png"} <= names and any(n.startswith("filmstrip_") for n in names)
     assert all(p.stat().st_size > 1000 for p in paths)
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory):
+    """A few training steps of a small PointNet policy: enough to predict, quick to train."""
+    from pinchbot.config import load_config
+    from pinchbot.policy.train import TrainConfig, train_policy
+    from pinchbot.sim.demonstrator import demonstrate
+
+    eps = [demonstrate(0.06, 0.08, seed=1), demonstrate(0.06, 0.10, seed=2)]
+    overrides = [
+        "train.steps=4",
+        "train.warmup_steps=1",
+        "train.device=cpu",
+        "policy.encoder.name=pointnet",
+        "policy.encoder.preset=small",
+        "policy.unet_preset=small",
+        "policy.inference_scheduler=ddim",
+        "policy.num_inference_steps=4",
+        "sampler.n_points=512",
+    ]
+    cfg = load_config(TrainConfig, None, overrides)
+    return train_policy(cfg, eps, tmp_path_factory.mktemp("policy") / "run", progress=False)
+
+
+def test_a_trained_policy_gives_the_same_numbers_with_one_and_two_workers(tiny_policy, goal_cache, tmp_path):
+    def cfg(workers):
+        return EvalConfig(
+            goals_cm=(8.0, 10.0),
+            runs=1,
+            heights_m=(0.06,),
+            workers=workers,
+            rollout=RolloutConfig(max_actions=3),
+        )
+
+    one = evaluate(tiny_policy, tmp_path / "w1", cfg(1), cache_dir=goal_cache, progress=False)
+    two = evaluate(tiny_policy, tmp_path / "w2", cfg(2), cache_dir=goal_cache, progress=False)
+    assert all(r["n_actions"] >= 1 for r in one)
+    assert _strip(one) == _strip(two)

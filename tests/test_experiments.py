@@ -15,12 +15,19 @@ from pinchbot.eval.experiments import (
 def test_table_one_rows_are_encoder_by_binary_progress_subgoal_like_the_paper():
     labels = [labels for labels, _, _ in table1_spec()]
     assert labels == [
-        ("PointBERT", "Binary Pred."), ("PointBERT", "Cont. Guid."), ("PointBERT", "Sub-Goal"),
-        ("DP3 PointNet", "Binary Pred."), ("DP3 PointNet", "Cont. Guid."), ("DP3 PointNet", "Sub-Goal"),
+        ("PointBERT", "Binary Pred."),
+        ("PointBERT", "Cont. Guid."),
+        ("PointBERT", "Sub-Goal"),
+        ("DP3 PointNet", "Binary Pred."),
+        ("DP3 PointNet", "Cont. Guid."),
+        ("DP3 PointNet", "Sub-Goal"),
     ]
     variants = [v for _, v, _ in table1_spec()]
     assert [(v.guidance, v.conditioning) for v in variants[:3]] == [
-        ("binary", "goal"), ("progress", "goal"), ("binary", "subgoal")]
+        ("binary", "goal"),
+        ("progress", "goal"),
+        ("binary", "subgoal"),
+    ]
     assert all(v.objective == "diffusion" and v.pretrained for v in variants)
     assert all(proj for _, _, proj in table1_spec())
 
@@ -28,7 +35,8 @@ def test_table_one_rows_are_encoder_by_binary_progress_subgoal_like_the_paper():
 def test_table_three_rows_are_the_papers_ablations_per_encoder():
     spec = table3_spec()
     assert [labels for labels, _, _ in spec] == [
-        (enc, row) for enc in ("PointBERT", "DP3 PointNet")
+        (enc, row)
+        for enc in ("PointBERT", "DP3 PointNet")
         for row in ("Pretraining", "No pretraining", "No col. proj.", "Regression")
     ]
     by_label = {labels: (v, proj) for labels, v, proj in spec}

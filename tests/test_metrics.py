@@ -30,8 +30,10 @@ def test_emd_rejects_unequal_sizes():
         metrics.earth_movers_distance(np.zeros((3, 3)), np.zeros((4, 3)))
 
 
-@pytest.mark.parametrize("bad, message", [(np.zeros((5, 2)), "shape"), (np.zeros((0, 3)), "empty"),
-                                          (np.full((4, 3), np.nan), "NaN")])
+@pytest.mark.parametrize(
+    "bad, message",
+    [(np.zeros((5, 2)), "shape"), (np.zeros((0, 3)), "empty"), (np.full((4, 3), np.nan), "NaN")],
+)
 def test_bad_clouds_get_clear_errors(bad, message):
     with pytest.raises(ValueError, match=message):
         metrics.chamfer_distance(bad, np.zeros((4, 3)))
@@ -51,12 +53,19 @@ def test_metrics_command_prints_json(tmp_path):
     np.save(tmp_path / "a.npy", rng.normal(size=(64, 3)))
     np.save(tmp_path / "b.npy", rng.normal(size=(64, 3)))
     np.save(tmp_path / "bad.npy", rng.normal(size=(64, 2)))
-    out = subprocess.run([sys.executable, "-m", "pinchbot.cli", "metrics", str(tmp_path / "a.npy"),
-                          str(tmp_path / "b.npy")], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "pinchbot.cli", "metrics", str(tmp_path / "a.npy"), str(tmp_path / "b.npy")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     result = json.loads(out.stdout)
     assert set(result) >= {"cd_mm", "emd_mm", "diameter_a_mm", "diameter_b_mm"}
-    bad = subprocess.run([sys.executable, "-m", "pinchbot.cli", "metrics", str(tmp_path / "a.npy"),
-                          str(tmp_path / "bad.npy")], capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, "-m", "pinchbot.cli", "metrics", str(tmp_path / "a.npy"), str(tmp_path / "bad.npy")],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 2 and "bad.npy" in bad.stderr and "shape" in bad.stderr
 
 
@@ -65,8 +74,9 @@ def test_rz_wrap_matches_reference_on_its_domain_and_lands_in_window():
     wrapped = wrap_rz_deg(rz)
     assert wrapped.min() >= RZ_WINDOW_DEG[0] and wrapped.max() <= RZ_WINDOW_DEG[1]
     # Same angle modulo 360 wherever the angle is executable.
-    inside = (np.remainder(rz - RZ_WINDOW_DEG[0], 360) <= RZ_WINDOW_DEG[1] - RZ_WINDOW_DEG[0])
-    assert np.allclose(np.remainder(wrapped[inside] - rz[inside], 360.0) % 360.0, 0.0, atol=1e-9) or \
-        np.allclose(np.cos(np.deg2rad(wrapped[inside] - rz[inside])), 1.0)
+    inside = np.remainder(rz - RZ_WINDOW_DEG[0], 360) <= RZ_WINDOW_DEG[1] - RZ_WINDOW_DEG[0]
+    assert np.allclose(
+        np.remainder(wrapped[inside] - rz[inside], 360.0) % 360.0, 0.0, atol=1e-9
+    ) or np.allclose(np.cos(np.deg2rad(wrapped[inside] - rz[inside])), 1.0)
     dom = (rz > -180) & (rz < 359) & (np.abs(rz - 225) > 1e-6) & (np.abs(rz + 135) > 1e-6)
     assert np.allclose(wrapped[dom], reference_rz_window(rz[dom]))

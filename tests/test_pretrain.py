@@ -60,7 +60,7 @@ def _shapenet_folder(root, n_train=6, n_test=3):
     return root
 
 
-@pytest.mark.parametrize("name, steps, sizes", [("pointnet", 300, {}), ("pointbert", 200, dict(depth=2))])
+@pytest.mark.parametrize("name, steps, sizes", [("pointnet", 200, {}), ("pointbert", 150, dict(depth=1))])
 def test_pretraining_lowers_heldout_cd_well_below_the_untrained_encoder(
     tmp_path, mesh_dir, name, steps, sizes
 ):

@@ -239,6 +239,44 @@ def rollout(
     )
 
 
+def score_episode(clouds, actions, goal, emd_every_step: bool = False) -> RolloutResult:
+    """Score a recorded trajectory (e.g. the demonstrator's own run) like a rollout.
+
+    clouds: (T+1, N, 3) [m]; actions: (T, 7) or (T, 8) executed actions (binary gamma is added to 7-D
+    ones); goal: (N, 3) [m]. Nothing is projected; planning and execution times are 0.
+    """
+    clouds = np.asarray(clouds, dtype=np.float32)
+    acts = ReplayPolicy(actions).actions
+    if len(clouds) != len(acts) + 1:
+        raise ValueError(
+            f"score_episode needs one more cloud than actions, got {len(clouds)} and {len(acts)}"
+        )
+    goal = np.asarray(goal, dtype=np.float32)
+    steps = [
+        StepRecord(
+            step=t,
+            raw_action=a.tolist(),
+            action=a.tolist(),
+            projected=False,
+            circle_radius_m=None,
+            cd_mm=chamfer_mm(c, goal),
+            emd_mm=emd_mm(c, goal) if emd_every_step else None,
+            diameter_mm=bowl_diameter_mm(c),
+            planning_time_s=0.0,
+            execution_time_s=0.0,
+        )
+        for t, (a, c) in enumerate(zip(acts, clouds[1:]))
+    ]
+    return RolloutResult(
+        steps=steps,
+        initial=compare_clouds(clouds[0], goal, with_emd=emd_every_step),
+        final=compare_clouds(clouds[-1], goal, with_emd=True),
+        stop_reason=STOP_GAMMA if acts[-1, 7] > 0.95 else STOP_CAP,
+        goal=goal,
+        clouds=clouds,
+    )
+
+
 def _torn(info) -> bool | None:
     """The world's tearing flag if it reports one (sim: ``info["torn"]``), else None."""
     if isinstance(info, dict) and "torn" in info:

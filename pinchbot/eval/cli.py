@@ -44,7 +44,7 @@ def register(sub) -> None:
     )
     e.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     e.add_argument("--no-projection", action="store_true", help="execute the raw policy actions")
-    e.add_argument("--margin-mm", type=float, default=None, help="projection margin in mm (default 5)")
+    e.add_argument("--margin-mm", type=float, default=None, help="projection margin in mm (default 15)")
     e.add_argument(
         "--start-step", type=int, default=None, help="first action index that may be projected (default 2)"
     )
@@ -54,8 +54,11 @@ def register(sub) -> None:
     )
     e.add_argument("--emd-every-step", action="store_true", help="also compute EMD after every action (slow)")
     e.add_argument("--device", default="cpu", help="torch device for the policy (default cpu)")
-    e.add_argument("--goal-cache", default=None,
-                   help="folder caching the goal demonstrations (default OUT/goals); share it between evaluations")
+    e.add_argument(
+        "--goal-cache",
+        default=None,
+        help="folder caching the goal demonstrations (default OUT/goals); share it between evaluations",
+    )
     e.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     e.set_defaults(func=_eval)
 

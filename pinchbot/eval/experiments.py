@@ -11,6 +11,10 @@ interrupted one resumes):
     DIR/goals/                 the held-out goal demonstrations, shared by every evaluation
     DIR/tables/                table1/2/3 .md + .csv;   DIR/figures/  PNGs
 
+Every table ends with a "Demonstrator (reference)" row: the scripted demonstrator's own run towards
+each goal with another seed, i.e. how close a good closed-loop sculptor gets in this simulator (the
+goals are themselves demonstrator results, so this row is the simulator's variability floor).
+
 Budgets (:data:`BUDGETS`): ``small`` fits one experiment in <= 45 minutes on a 2-core CPU (few
 demonstrations, small encoders and U-Net, a few hundred training steps, DDIM-10 inference, 2 runs
 per goal); ``paper`` is the full protocol (20 demonstrations, paper-size networks, 3 runs) for a GPU;
@@ -41,7 +45,8 @@ class Budget:
 
     n_demos: training demonstrations (heights 5-8 cm, diameters 7-12 cm, seeds 0..n_demos-1).
     train_preset / train_overrides: the policy training config (``pinchbot.config`` preset + key=value).
-    encoder_preset: encoder sizes (small | paper); pretrain_steps: reconstruction pre-training steps.
+    encoder_preset: encoder sizes (small | paper); pretrain_steps: reconstruction pre-training steps;
+    pretrain_overrides: ((PretrainConfig field, value), ...) for the pre-training run.
     runs / goals_cm: evaluation episodes per goal and the goals (paper: 3 x 8, 10, 12 cm).
     max_actions: the loop's cap. workers: evaluation processes. device: training device.
     tsne_rotation_step_deg / tsne_max_points: augmentation step of the T-SNE clouds and a subsample cap.
@@ -53,6 +58,7 @@ class Budget:
     train_overrides: tuple = ()
     encoder_preset: str = "small"
     pretrain_steps: int = 300
+    pretrain_overrides: tuple = ()
     runs: int = 2
     goals_cm: tuple = (8.0, 10.0, 12.0)
     max_actions: int = 60
@@ -67,8 +73,9 @@ BUDGETS = {
         "tiny",
         n_demos=4,
         train_preset="cpu-small",
-        train_overrides=("train.steps=20",),
+        train_overrides=("train.steps=20", "train.batch_size=4", "train.warmup_steps=5"),
         pretrain_steps=10,
+        pretrain_overrides=(("eval_shapes", 8), ("batch_size", 8)),
         runs=1,
         goals_cm=(10.0,),
         max_actions=12,
@@ -78,12 +85,19 @@ BUDGETS = {
     ),
     "small": Budget(
         "small",
-        n_demos=12,
+        n_demos=10,
         train_preset="cpu-small",
-        train_overrides=(),
-        pretrain_steps=200,
+        # ~1 s per step on an idle 2-core machine at batch 8; 10 policies for Tables I + III.
+        train_overrides=(
+            "train.steps=250",
+            "train.batch_size=8",
+            "train.warmup_steps=25",
+            "train.checkpoint_every=125",
+        ),
+        pretrain_steps=100,
+        pretrain_overrides=(("eval_shapes", 16), ("batch_size", 16)),
         runs=2,
-        max_actions=60,
+        max_actions=40,
         workers=2,
     ),
     "paper": Budget(
@@ -180,6 +194,7 @@ class Experiment:
             encoder=EncoderConfig(name=encoder, preset=self.budget.encoder_preset),
             steps=self.budget.pretrain_steps,
             device="auto",
+            **dict(self.budget.pretrain_overrides),
         )
         pretrain(cfg, out, resume=True, progress=True)
         return out
@@ -220,6 +235,15 @@ class Experiment:
     def rows(self, spec: list, goals_cm=None) -> list[TableRow]:
         """Evaluate (training what is missing) every row of a table spec (see :func:`table1_spec`)."""
         return [TableRow(labels, self.evaluation(v, proj, goals_cm)) for labels, v, proj in spec]
+
+    def demonstrator_row(self, goals_cm=None) -> TableRow:
+        """The scripted demonstrator's own runs towards the same goals (another seed): a reference row
+        showing how close a good closed-loop sculptor gets in this simulator."""
+        b = self.budget
+        eval_dir = self.out / "evals" / "demonstrator"
+        cfg = EvalConfig(goals_cm=tuple(goals_cm or b.goals_cm), runs=b.runs, workers=1)
+        evaluate("demonstrator", eval_dir, cfg, cache_dir=self.out / "goals")
+        return TableRow(("Demonstrator", "(reference)"), eval_dir)
 
     def table1_rows(self) -> list[TableRow]:
         return self.rows(table1_spec())
@@ -269,11 +293,13 @@ def run_experiment(
     t0 = time.time()
     tables = exp.out / "tables"
     if name == "table1":
-        paths = list(results_table(exp.table1_rows(), b.goals_cm).write(tables))
+        rows = exp.table1_rows() + [exp.demonstrator_row()]
+        paths = list(results_table(rows, b.goals_cm).write(tables))
     elif name == "table2":
-        paths = list(actions_table(exp.table1_rows()).write(tables))
+        paths = list(actions_table(exp.table1_rows() + [exp.demonstrator_row()]).write(tables))
     elif name == "table3":
-        paths = list(ablation_table(exp.table3_rows(), 10.0).write(tables))
+        rows = exp.table3_rows() + [exp.demonstrator_row((10.0,))]
+        paths = list(ablation_table(rows, 10.0).write(tables))
     elif name == "fig-shapes":
         from pinchbot.eval.paper_figures import shapes_figures
 

@@ -16,7 +16,7 @@ from pinchbot.eval.metrics import bowl_axis_xy
 from pinchbot.eval.tables import load_episodes
 from pinchbot.utils.io import atomic_write_bytes
 
-SLAB_M = 0.004
+SLAB_M = 0.006
 
 
 def _figure(*args, **kwargs):
@@ -36,7 +36,7 @@ def _save(plt, fig, path) -> Path:
     return Path(path)
 
 
-def _section(ax, cloud, colour, axis_xy=None, size=1.5, label=None):
+def _section(ax, cloud, colour, axis_xy=None, size=2.5, label=None):
     """Draw the x-z cross-section of ``cloud`` (N, 3) [m] in mm, centred on the bowl axis."""
     c = np.asarray(cloud, dtype=np.float64)
     axis = bowl_axis_xy(c) if axis_xy is None else axis_xy
@@ -93,7 +93,9 @@ def plot_filmstrip(npz_path: str | Path, out_png: str | Path, n_frames: int = 8,
     with np.load(npz_path) as z:
         clouds, goal = z["clouds"], z["goal"]
     idx = np.unique(np.linspace(0, len(clouds) - 1, min(n_frames, len(clouds))).round().astype(int))
-    plt, fig, axes = _figure(1, len(idx) + 1, figsize=(2.2 * (len(idx) + 1), 2.6), squeeze=False)
+    plt, fig, axes = _figure(
+        1, len(idx) + 1, figsize=(2.2 * (len(idx) + 1), 2.6), squeeze=False, sharex=True, sharey=True
+    )
     axis = bowl_axis_xy(goal)
     for ax, i in zip(axes[0], idx):
         _section(ax, goal, "0.85", axis)
@@ -102,6 +104,7 @@ def plot_filmstrip(npz_path: str | Path, out_png: str | Path, n_frames: int = 8,
         ax.tick_params(labelsize=6)
     _section(axes[0][-1], goal, "0.3", axis)
     axes[0][-1].set_title("goal", fontsize=8)
+    axes[0][-1].tick_params(labelsize=6)
     fig.suptitle(title or Path(npz_path).stem, fontsize=9)
     return _save(plt, fig, out_png)
 
@@ -113,7 +116,14 @@ def plot_final_shapes(grid: dict, out_png: str | Path, title: str = "") -> Path:
     """
     rows = list(dict.fromkeys(k[0] for k in grid))
     cols = list(dict.fromkeys(k[1] for k in grid))
-    plt, fig, axes = _figure(len(rows), len(cols), figsize=(2.8 * len(cols), 2.4 * len(rows)), squeeze=False)
+    plt, fig, axes = _figure(
+        len(rows),
+        len(cols),
+        figsize=(2.8 * len(cols), 2.4 * len(rows)),
+        squeeze=False,
+        sharex=True,
+        sharey=True,
+    )
     for (r, c), path in grid.items():
         ax = axes[rows.index(r)][cols.index(c)]
         if path is not None and Path(path).exists():

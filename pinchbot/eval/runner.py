@@ -11,7 +11,8 @@ settings is refused, while more goals or runs may be added to it later.
 ``summary.md`` / ``summary.csv`` (mean and std per goal) are rebuilt from the episode files.
 
 ``policy`` is a training run directory (loaded with ``pinchbot.load_policy``), the string
-``"demonstrator"`` (replays a fresh demonstration of each goal: the demonstrator's own result), or a
+``"demonstrator"`` (the scripted demonstrator's own run towards each goal, with another seed, scored
+like a rollout: the reference the policies are compared with), or a
 picklable zero-argument factory returning a policy object.
 """
 
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from pinchbot.config import check
-from pinchbot.control.rollout import ReplayPolicy, RolloutConfig, rollout
+from pinchbot.control.rollout import RolloutConfig, rollout, score_episode
 from pinchbot.control.subgoals import SubgoalSchedule
 from pinchbot.eval.goals import (
     DEMONSTRATOR_OFFSET,
@@ -111,13 +112,14 @@ def _policy_name(policy) -> str:
     return str(Path(policy).resolve())
 
 
-def make_env(max_actions: int):
-    """The simulator env with its own step cap at least the loop's cap."""
+def make_env(max_actions: int, gamma_threshold: float = 0.95):
+    """The simulator env, with its step cap and gamma threshold those of the loop (the loop decides)."""
     import gymnasium as gym
 
     import pinchbot  # noqa: F401  (registers PinchPot-v0)
 
-    return gym.make("PinchPot-v0", max_steps=max(int(max_actions), 1)).unwrapped
+    env = gym.make("PinchPot-v0", max_steps=max(int(max_actions), 1), gamma_threshold=gamma_threshold)
+    return env.unwrapped
 
 
 def policy_subgoal_spec(policy) -> tuple[int, int] | None:
@@ -147,8 +149,10 @@ def _init_worker(policy, cfg: EvalConfig, cache_dir: str, threads: int | None = 
 
         torch.set_num_threads(max(1, threads))
     _WORKER.update(
-        policy=_load_policy(policy, cfg.device),
-        env=make_env(cfg.rollout.max_actions),
+        policy=policy,
+        env=None
+        if policy == DEMONSTRATOR
+        else make_env(cfg.rollout.max_actions, cfg.rollout.gamma_threshold),
         cfg=cfg,
         cache_dir=cache_dir,
         policy_name=_policy_name(policy),
@@ -157,7 +161,11 @@ def _init_worker(policy, cfg: EvalConfig, cache_dir: str, threads: int | None = 
 
 def _worker_episode(spec: GoalSpec, out_dir: str) -> dict:
     w = _WORKER
-    return run_episode(w["env"], w["policy"], spec, w["cfg"], out_dir, w["cache_dir"], w["policy_name"])
+    # A fresh policy per episode (~0.5 s): no state of an earlier episode (action queue, cached
+    # point subsets, noise streams) can leak in, so a result does not depend on which worker ran
+    # which episodes before it.
+    policy = _load_policy(w["policy"], w["cfg"].device)
+    return run_episode(w["env"], policy, spec, w["cfg"], out_dir, w["cache_dir"], w["policy_name"])
 
 
 def episode_paths(out_dir: str | Path, spec: GoalSpec) -> tuple[Path, Path]:
@@ -172,23 +180,24 @@ def run_episode(
     t0 = time.perf_counter()
     goal_ep = goal_episode(spec, cache_dir)
     goal = goal_ep.clouds[-1]
-    env_seed = spec.seed
+    env_seed, sub = spec.seed, None
     if policy == DEMONSTRATOR:
+        # The demonstrator's own closed-loop run towards the goal, from the same cylinder, another seed.
         env_seed = spec.seed + DEMONSTRATOR_OFFSET
-        actor = ReplayPolicy(demonstration(spec.height_m, spec.diameter_cm, env_seed, cache_dir).actions)
+        demo = demonstration(spec.height_m, spec.diameter_cm, env_seed, cache_dir)
+        result = score_episode(demo.clouds, demo.actions, goal, cfg.rollout.emd_every_step)
     else:
-        actor = policy
-    sub = policy_subgoal_spec(actor)
-    schedule = SubgoalSchedule(goal_ep.clouds, *sub) if sub else None
-    result = rollout(
-        env,
-        actor,
-        cfg.rollout,
-        seed=env_seed,
-        options={"height_m": spec.height_m, "goal_cloud": goal},
-        subgoals=schedule,
-        policy_seed=spec.seed,
-    )
+        sub = policy_subgoal_spec(policy)
+        schedule = SubgoalSchedule(goal_ep.clouds, *sub) if sub else None
+        result = rollout(
+            env,
+            policy,
+            cfg.rollout,
+            seed=env_seed,
+            options={"height_m": spec.height_m, "goal_cloud": goal},
+            subgoals=schedule,
+            policy_seed=spec.seed,
+        )
     json_path, npz_path = episode_paths(out_dir, spec)
     if cfg.save_clouds and result.clouds is not None:
         buf = io.BytesIO()

@@ -26,7 +26,7 @@ METRICS = {
     "cd": ("CD [mm]", lambda r: r["final"]["cd_mm"], 1),
     "emd": ("EMD [mm]", lambda r: r["final"]["emd_mm"], 1),
     "mse": ("MSE [cm²]", lambda r: r["final"]["diameter_sq_err_cm2"], 2),
-    "diam_err": ("|Δd| [mm]", lambda r: r["final"]["diameter_abs_err_mm"], 1),
+    "diam_err": ("Diam. err. [mm]", lambda r: r["final"]["diameter_abs_err_mm"], 1),
     "n_actions": ("# Actions", lambda r: r["n_actions"], 1),
 }
 LOWER_IS_BETTER = {"cd", "emd", "mse", "diam_err"}

@@ -17,11 +17,15 @@ def chamfer_distance_batched(a: torch.Tensor, b: torch.Tensor, squared: bool = F
             f"chamfer_distance_batched expects (B, N, 3) and (B, M, 3), got {tuple(a.shape)} "
             f"and {tuple(b.shape)}"
         )
-    d2 = (
-        a.square().sum(-1)[:, :, None] + b.square().sum(-1)[:, None, :] - 2.0 * a @ b.transpose(1, 2)
-    ).clamp_min(0)
-    a_to_b, b_to_a = d2.min(dim=2).values, d2.min(dim=1).values
+    # Nearest neighbours without gradient (one (B, N, M) distance matrix), then the distances to them
+    # with gradient on (B, N, 3) tensors: the same value and (sub)gradient as a min over the matrix,
+    # at a fraction of the memory and time of back-propagating through it.
+    with torch.no_grad():
+        d = torch.cdist(a.detach(), b.detach())
+        nearest_in_b, nearest_in_a = d.min(dim=2).indices, d.min(dim=1).indices  # (B, N), (B, M)
+    a_to_b = (a - torch.gather(b, 1, nearest_in_b[..., None].expand(-1, -1, 3))).square().sum(-1)
+    b_to_a = (b - torch.gather(a, 1, nearest_in_a[..., None].expand(-1, -1, 3))).square().sum(-1)
     if not squared:
-        # The clamp keeps the gradient finite where a point sits exactly on its neighbour.
-        a_to_b, b_to_a = a_to_b.clamp_min(1e-12).sqrt(), b_to_a.clamp_min(1e-12).sqrt()
+        # The epsilon keeps the gradient finite where a point sits exactly on its neighbour.
+        a_to_b, b_to_a = (a_to_b + 1e-12).sqrt(), (b_to_a + 1e-12).sqrt()
     return a_to_b.mean(dim=1) + b_to_a.mean(dim=1)

@@ -2,8 +2,8 @@
 
 No download needed. Every procedural shape is a triangle mesh sampled to a dense cloud, in the
 *canonical frame* used by all pre-training sources: z up, bottom at z = 0, centred in xy, largest
-extent (the diameter of the vertical bounding cylinder, or the height) = 1. ``pinchbot.models.sources`` later gives each shape a physical size
-(5-13 cm by default), a yaw, and a place on the stage.
+extent (the diameter of the vertical bounding cylinder, or the height) = 1. ``pinchbot.models.sources``
+later gives each shape a physical size (5-13 cm by default), a yaw, and a place on the stage.
 
 Families (chosen uniformly): cylinders, frusta/cones, domes and ellipsoids, tori, boxes, bowls
 (hollow, flared or straight walls), and pots/vases (hollow or solid, random smooth radius profile).

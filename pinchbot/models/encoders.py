@@ -3,7 +3,8 @@
 ``EncoderConfig(name, preset)`` picks the family (``"pointnet"`` | ``"pointbert"``) and a size
 preset (``"paper"`` | ``"small"``); every size is a field, and a field given explicitly overrides the
 preset. After construction all fields hold concrete numbers (the preset is resolved), so the config
-round-trips through YAML/JSON unchanged.
+round-trips through YAML/JSON unchanged. (So ``dataclasses.replace(cfg, preset="paper")`` keeps the
+resolved sizes; build a new ``EncoderConfig(name, "paper")`` to change preset.)
 
 Input convention (the policy's): clouds (B, N, 3) float32 normalised as
 ``(p - REFERENCE_CLOUD_CENTER_M) * REFERENCE_CLOUD_SCALE`` (``pinchbot.frames``), i.e. 1 unit = 10 cm.

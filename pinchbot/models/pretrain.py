@@ -17,8 +17,6 @@ CD is reported in mm at the physical scale: normalised units * 1000 / REFERENCE_
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import time
@@ -33,14 +31,14 @@ from pinchbot.frames import REFERENCE_CLOUD_SCALE
 from pinchbot.models.chamfer import chamfer_distance_batched
 from pinchbot.models.decoder import Autoencoder, ReconstructionDecoder
 from pinchbot.models.encoders import EncoderConfig, build_encoder, count_parameters, save_encoder
+from pinchbot.models.pretrain_state import load_checkpoint, read_log, save_checkpoint, write_log
 from pinchbot.models.sources import fixed_eval_set, open_source, parse_source, sample_batch
-from pinchbot.utils.checkpoint import load_weights, save_weights
-from pinchbot.utils.io import atomic_write_json, atomic_write_text
+from pinchbot.utils.checkpoint import load_weights
+from pinchbot.utils.io import atomic_write_json
 
 MM_PER_UNIT = 1000.0 / REFERENCE_CLOUD_SCALE
 # Fields that may change between a run and its resumption (they do not change what is learned).
 RESUMABLE_CHANGES = ("checkpoint_every", "log_every", "eval_every", "device")
-LOG_FIELDS = ("step", "train_cd_mm", "lr", "elapsed_s", "eval_cd_mm")
 
 
 @dataclass
@@ -190,46 +188,6 @@ def _comparable(d: dict) -> dict:
     return {k: v for k, v in d.items() if k not in RESUMABLE_CHANGES}
 
 
-def _save_checkpoint(out: Path, model, optimiser, step: int, state: dict, rows: list[dict]) -> None:
-    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
-    opt = optimiser.state_dict()
-    for idx, st in opt["state"].items():
-        for key, value in st.items():
-            tensors[f"optim.{idx}.{key}"] = value if torch.is_tensor(value) else torch.tensor(value)
-    save_weights(
-        out / "checkpoint.safetensors", tensors, {"step": step, "param_groups": opt["param_groups"], **state}
-    )
-    _write_log(out, rows)
-
-
-def _load_checkpoint(out: Path, model, optimiser) -> tuple[int, dict]:
-    tensors, meta = load_weights(out / "checkpoint.safetensors")
-    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
-    opt_state: dict = {}
-    for k, v in tensors.items():
-        if k.startswith("optim."):
-            _, idx, key = k.split(".", 2)
-            opt_state.setdefault(int(idx), {})[key] = v
-    optimiser.load_state_dict({"state": opt_state, "param_groups": meta["param_groups"]})
-    return int(meta["step"]), meta
-
-
-def _write_log(out: Path, rows: list[dict]) -> None:
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=LOG_FIELDS)
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_text(out / "log.csv", buf.getvalue())
-
-
-def _read_log(out: Path, up_to_step: int) -> list[dict]:
-    path = out / "log.csv"
-    if not path.exists():
-        return []
-    with open(path, newline="") as f:
-        return [r for r in csv.DictReader(f) if int(r["step"]) <= up_to_step]
-
-
 def pretrain(
     cfg: PretrainConfig,
     out_dir: str | Path,
@@ -291,9 +249,9 @@ def pretrain(
     size_range = (cfg.size_min_m, cfg.size_max_m)
 
     if have_ckpt:
-        start, state = _load_checkpoint(out, model, optimiser)
+        start, state = load_checkpoint(out, model, optimiser)
         state = {k: state[k] for k in ("before", "train_seconds")}
-        rows = _read_log(out, start)
+        rows = read_log(out, start)
     else:
         start, rows = 0, []
         state = {"before": evaluate_reconstruction(model, eval_clouds), "train_seconds": 0.0}
@@ -352,7 +310,7 @@ def pretrain(
             bar.set_postfix(train_cd_mm=f"{train_cd:.2f}")
         if done % cfg.checkpoint_every == 0 or done == end:
             state["train_seconds"] = time.perf_counter() - t0
-            _save_checkpoint(out, model, optimiser, done, state, rows)
+            save_checkpoint(out, model, optimiser, done, state, rows)
     bar.close()
     session_seconds = time.perf_counter() - session_t0
     if end < cfg.steps:
@@ -368,7 +326,7 @@ def pretrain(
             "eval_cd_mm": round(after["cd_mm"], 4),
         }
     )
-    _write_log(out, rows)
+    write_log(out, rows)
     save_encoder(model.encoder, cfg.encoder, out, {"pretrain_steps": cfg.steps, "data": cfg.data})
     trained_steps = cfg.steps - start
     metrics = {

@@ -34,7 +34,9 @@ class SinusoidalStepEmbedding(nn.Module):
 
     def forward(self, k: torch.Tensor) -> torch.Tensor:
         half = self.dim // 2
-        freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=k.device, dtype=torch.float32) / (half - 1))
+        freqs = torch.exp(
+            -math.log(10000.0) * torch.arange(half, device=k.device, dtype=torch.float32) / (half - 1)
+        )
         angles = k.float()[:, None] * freqs[None, :]
         return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
@@ -71,7 +73,8 @@ class ConditionalResidualBlock1D(nn.Module):
 
 
 class ConditionalUnet1D(nn.Module):
-    """sample (B, T, input_dim), timestep (B,) or scalar, global_cond (B, global_cond_dim) -> (B, T, input_dim).
+    """Noise (or chunk) prediction: sample (B, T, input_dim), timestep (B,) or scalar, global_cond
+    (B, global_cond_dim) -> (B, T, input_dim).
 
     input_dim: action width (8). global_cond_dim: width of the observation condition.
     down_dims: channel widths of the levels; step_embed_dim: width of the diffusion-step embedding.
@@ -91,7 +94,9 @@ class ConditionalUnet1D(nn.Module):
             raise ValueError("ConditionalUnet1D: down_dims must hold at least one width")
         bad = [d for d in down_dims if d % n_groups]
         if bad:
-            raise ValueError(f"ConditionalUnet1D: every down dim must be divisible by n_groups={n_groups}, got {bad}")
+            raise ValueError(
+                f"ConditionalUnet1D: every down dim must be divisible by n_groups={n_groups}, got {bad}"
+            )
         self.input_dim = input_dim
         self.down_factor = 2 ** (len(down_dims) - 1)
         self.step_encoder = nn.Sequential(
@@ -110,18 +115,28 @@ class ConditionalUnet1D(nn.Module):
         self.down = nn.ModuleList()
         for level, (w_in, w_out) in enumerate(pairs):
             last = level == len(pairs) - 1
-            self.down.append(nn.ModuleList([
-                res(w_in, w_out), res(w_out, w_out),
-                nn.Conv1d(w_out, w_out, 3, stride=2, padding=1) if not last else nn.Identity(),
-            ]))
+            self.down.append(
+                nn.ModuleList(
+                    [
+                        res(w_in, w_out),
+                        res(w_out, w_out),
+                        nn.Conv1d(w_out, w_out, 3, stride=2, padding=1) if not last else nn.Identity(),
+                    ]
+                )
+            )
         self.mid = nn.ModuleList([res(down_dims[-1], down_dims[-1]), res(down_dims[-1], down_dims[-1])])
         self.up = nn.ModuleList()
         for w_in, w_out in reversed(pairs[1:]):
             # input: this level's features concatenated with the skip connection of the same width
-            self.up.append(nn.ModuleList([
-                res(2 * w_out, w_in), res(w_in, w_in),
-                nn.ConvTranspose1d(w_in, w_in, 4, stride=2, padding=1),
-            ]))
+            self.up.append(
+                nn.ModuleList(
+                    [
+                        res(2 * w_out, w_in),
+                        res(w_in, w_in),
+                        nn.ConvTranspose1d(w_in, w_in, 4, stride=2, padding=1),
+                    ]
+                )
+            )
         self.final = nn.Sequential(
             Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups),
             nn.Conv1d(down_dims[0], input_dim, 1),
@@ -129,7 +144,9 @@ class ConditionalUnet1D(nn.Module):
 
     def forward(self, sample: torch.Tensor, timestep, global_cond: torch.Tensor) -> torch.Tensor:
         if sample.ndim != 3 or sample.shape[-1] != self.input_dim:
-            raise ValueError(f"ConditionalUnet1D: sample must be (B, T, {self.input_dim}), got {tuple(sample.shape)}")
+            raise ValueError(
+                f"ConditionalUnet1D: sample must be (B, T, {self.input_dim}), got {tuple(sample.shape)}"
+            )
         if sample.shape[1] % self.down_factor:
             raise ValueError(
                 f"ConditionalUnet1D: the horizon T={sample.shape[1]} must be divisible by {self.down_factor} "

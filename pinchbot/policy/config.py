@@ -64,54 +64,101 @@ class PolicyConfig:
     num_inference_steps: int = 100
 
     def __post_init__(self):
-        check(self.objective in OBJECTIVES, f"policy.objective must be one of {OBJECTIVES}, got {self.objective!r}")
-        check(isinstance(self.encoder, EncoderConfig), "policy.encoder must be an encoder section (name, preset, ...)")
-        check(self.pretrained is None or (isinstance(self.pretrained, str) and self.pretrained.strip() != ""),
-              f"policy.pretrained must be a path or null, got {self.pretrained!r}")
-        check(isinstance(self.freeze_encoder, bool), f"policy.freeze_encoder must be true or false, got {self.freeze_encoder!r}")
-        check(_positive_int(self.embed_dim), f"policy.embed_dim must be a positive integer, got {self.embed_dim!r}")
+        check(
+            self.objective in OBJECTIVES,
+            f"policy.objective must be one of {OBJECTIVES}, got {self.objective!r}",
+        )
+        check(
+            isinstance(self.encoder, EncoderConfig),
+            "policy.encoder must be an encoder section (name, preset, ...)",
+        )
+        check(
+            self.pretrained is None or (isinstance(self.pretrained, str) and self.pretrained.strip() != ""),
+            f"policy.pretrained must be a path or null, got {self.pretrained!r}",
+        )
+        check(
+            isinstance(self.freeze_encoder, bool),
+            f"policy.freeze_encoder must be true or false, got {self.freeze_encoder!r}",
+        )
+        check(
+            _positive_int(self.embed_dim),
+            f"policy.embed_dim must be a positive integer, got {self.embed_dim!r}",
+        )
         self.head_hidden = tuple(self.head_hidden)
-        check(len(self.head_hidden) == 2 and all(_positive_int(w) for w in self.head_hidden),
-              f"policy.head_hidden must be two positive widths, got {self.head_hidden!r}")
-        check(self.unet_preset in UNET_PRESETS,
-              f"policy.unet_preset must be one of {tuple(UNET_PRESETS)}, got {self.unet_preset!r}")
+        check(
+            len(self.head_hidden) == 2 and all(_positive_int(w) for w in self.head_hidden),
+            f"policy.head_hidden must be two positive widths, got {self.head_hidden!r}",
+        )
+        check(
+            self.unet_preset in UNET_PRESETS,
+            f"policy.unet_preset must be one of {tuple(UNET_PRESETS)}, got {self.unet_preset!r}",
+        )
         for key, value in UNET_PRESETS[self.unet_preset].items():
             if getattr(self, key) is None:
                 setattr(self, key, value)
         self.down_dims = tuple(self.down_dims)
-        check(len(self.down_dims) >= 1 and all(_positive_int(d) for d in self.down_dims),
-              f"policy.down_dims must be one or more positive widths, got {self.down_dims!r}")
-        check(_positive_int(self.n_groups), f"policy.n_groups must be a positive integer, got {self.n_groups!r}")
-        check(all(d % self.n_groups == 0 for d in self.down_dims),
-              f"policy.down_dims {self.down_dims} must all be divisible by policy.n_groups ({self.n_groups})")
-        check(_positive_int(self.step_embed_dim) and self.step_embed_dim % 2 == 0,
-              f"policy.step_embed_dim must be a positive even integer, got {self.step_embed_dim!r}")
-        check(_positive_int(self.kernel_size) and self.kernel_size % 2 == 1,
-              f"policy.kernel_size must be a positive odd integer, got {self.kernel_size!r}")
-        check(isinstance(self.subgoal_weighting, bool),
-              f"policy.subgoal_weighting must be true or false, got {self.subgoal_weighting!r}")
-        check(0.0 < self.subgoal_discount <= 1.0,
-              f"policy.subgoal_discount must be in (0, 1], got {self.subgoal_discount!r}")
-        check(_positive_int(self.n_action_steps),
-              f"policy.n_action_steps must be a positive integer, got {self.n_action_steps!r}")
-        check(_positive_int(self.num_train_timesteps),
-              f"policy.num_train_timesteps must be a positive integer, got {self.num_train_timesteps!r}")
-        check(self.beta_schedule in BETA_SCHEDULES,
-              f"policy.beta_schedule must be one of {BETA_SCHEDULES}, got {self.beta_schedule!r}")
-        check(self.inference_scheduler in INFERENCE_SCHEDULERS,
-              f"policy.inference_scheduler must be one of {INFERENCE_SCHEDULERS}, got {self.inference_scheduler!r}")
-        check(_positive_int(self.num_inference_steps) and self.num_inference_steps <= self.num_train_timesteps,
-              f"policy.num_inference_steps must be an integer in [1, policy.num_train_timesteps="
-              f"{self.num_train_timesteps}], got {self.num_inference_steps!r}")
+        check(
+            len(self.down_dims) >= 1 and all(_positive_int(d) for d in self.down_dims),
+            f"policy.down_dims must be one or more positive widths, got {self.down_dims!r}",
+        )
+        check(
+            _positive_int(self.n_groups), f"policy.n_groups must be a positive integer, got {self.n_groups!r}"
+        )
+        check(
+            all(d % self.n_groups == 0 for d in self.down_dims),
+            f"policy.down_dims {self.down_dims} must all be divisible by policy.n_groups ({self.n_groups})",
+        )
+        check(
+            _positive_int(self.step_embed_dim) and self.step_embed_dim % 2 == 0,
+            f"policy.step_embed_dim must be a positive even integer, got {self.step_embed_dim!r}",
+        )
+        check(
+            _positive_int(self.kernel_size) and self.kernel_size % 2 == 1,
+            f"policy.kernel_size must be a positive odd integer, got {self.kernel_size!r}",
+        )
+        check(
+            isinstance(self.subgoal_weighting, bool),
+            f"policy.subgoal_weighting must be true or false, got {self.subgoal_weighting!r}",
+        )
+        check(
+            0.0 < self.subgoal_discount <= 1.0,
+            f"policy.subgoal_discount must be in (0, 1], got {self.subgoal_discount!r}",
+        )
+        check(
+            _positive_int(self.n_action_steps),
+            f"policy.n_action_steps must be a positive integer, got {self.n_action_steps!r}",
+        )
+        check(
+            _positive_int(self.num_train_timesteps),
+            f"policy.num_train_timesteps must be a positive integer, got {self.num_train_timesteps!r}",
+        )
+        check(
+            self.beta_schedule in BETA_SCHEDULES,
+            f"policy.beta_schedule must be one of {BETA_SCHEDULES}, got {self.beta_schedule!r}",
+        )
+        check(
+            self.inference_scheduler in INFERENCE_SCHEDULERS,
+            f"policy.inference_scheduler must be one of {INFERENCE_SCHEDULERS}, "
+            f"got {self.inference_scheduler!r}",
+        )
+        check(
+            _positive_int(self.num_inference_steps) and self.num_inference_steps <= self.num_train_timesteps,
+            f"policy.num_inference_steps must be an integer in [1, policy.num_train_timesteps="
+            f"{self.num_train_timesteps}], got {self.num_inference_steps!r}",
+        )
 
     def check_against(self, data) -> None:
         """Checks that need the data section (a ``SamplerConfig``)."""
         factor = 2 ** (len(self.down_dims) - 1)
-        check(data.horizon % factor == 0,
-              f"sampler.horizon ({data.horizon}) must be divisible by {factor} for a U-Net with "
-              f"{len(self.down_dims)} levels (policy.down_dims)")
-        check(self.n_action_steps <= data.horizon,
-              f"policy.n_action_steps ({self.n_action_steps}) must be <= sampler.horizon ({data.horizon})")
+        check(
+            data.horizon % factor == 0,
+            f"sampler.horizon ({data.horizon}) must be divisible by {factor} for a U-Net with "
+            f"{len(self.down_dims)} levels (policy.down_dims)",
+        )
+        check(
+            self.n_action_steps <= data.horizon,
+            f"policy.n_action_steps ({self.n_action_steps}) must be <= sampler.horizon ({data.horizon})",
+        )
 
 
 def _positive_int(value) -> bool:

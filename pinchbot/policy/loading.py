@@ -24,7 +24,7 @@ def load_training_config(run_dir: str | Path):
 
 
 def load_policy(run_dir: str | Path, device: str = "cpu", seed: int = 0, weights: str = "ema"):
-    """-> ``PinchBotPolicy`` on ``device`` with sampling seed ``seed``; ``weights`` "ema" (default) or "raw"."""
+    """-> ``PinchBotPolicy`` on ``device`` with sampling seed ``seed``; weights "ema" or "raw"."""
     from pinchbot.data.normalizer import Normalizer
     from pinchbot.policy import run_dir as rd
     from pinchbot.policy.modeling import PolicyModel
@@ -43,7 +43,9 @@ def load_policy(run_dir: str | Path, device: str = "cpu", seed: int = 0, weights
     normalizer = Normalizer.from_json(norm_path.read_text())
     weight_path = run / (rd.EMA if weights == "ema" else rd.MODEL)
     if not weight_path.exists():
-        raise FileNotFoundError(f"{weight_path}: no weights yet (the run has not reached its first checkpoint)")
+        raise FileNotFoundError(
+            f"{weight_path}: no weights yet (the run has not reached its first checkpoint)"
+        )
     state, _meta = load_weights(weight_path)
     model = PolicyModel(cfg.policy, cfg.sampler)
     load_state_dict_checked(model, state, what=str(weight_path))

@@ -79,10 +79,15 @@ class PolicyModel(nn.Module):
         self.head = ProjectionHead(cfg.encoder.out_dim, cfg.embed_dim, *cfg.head_hidden)
         self.cond_dim = ACTION_DIM + self.n_clouds * cfg.embed_dim
         self.unet = ConditionalUnet1D(
-            ACTION_DIM, self.cond_dim, down_dims=cfg.down_dims, step_embed_dim=cfg.step_embed_dim,
-            kernel_size=cfg.kernel_size, n_groups=cfg.n_groups,
+            ACTION_DIM,
+            self.cond_dim,
+            down_dims=cfg.down_dims,
+            step_embed_dim=cfg.step_embed_dim,
+            kernel_size=cfg.kernel_size,
+            n_groups=cfg.n_groups,
         )
-        weights = [cfg.subgoal_discount**i if cfg.subgoal_weighting else 1.0 for i in range(self.n_clouds)]
+        weighted = cfg.subgoal_weighting and self.conditioning == "subgoal"
+        weights = [cfg.subgoal_discount**i if weighted else 1.0 for i in range(self.n_clouds)]
         self.register_buffer("cloud_weights", torch.tensor(weights, dtype=torch.float32), persistent=False)
         if cfg.freeze_encoder:
             self.encoder.requires_grad_(False)
@@ -105,7 +110,8 @@ class PolicyModel(nn.Module):
         return self.head(features)
 
     def condition(self, batch: dict) -> torch.Tensor:
-        """Batch (``state`` (B,N,3), ``prev_action`` (B,8), ``goal`` (B,N,3) or ``subgoals`` (B,S,N,3)) -> (B, cond_dim)."""
+        """Batch (``state`` (B,N,3), ``prev_action`` (B,8), ``goal`` (B,N,3) or ``subgoals`` (B,S,N,3))
+        -> condition (B, cond_dim)."""
         state, prev = batch["state"], batch["prev_action"]
         b = state.shape[0]
         if self.conditioning == "goal":
@@ -114,7 +120,8 @@ class PolicyModel(nn.Module):
             sub = batch["subgoals"]
             if sub.ndim != 4 or sub.shape[1] != self.n_subgoals:
                 raise ValueError(
-                    f"subgoals must have shape (B, {self.n_subgoals}, N, 3) for this policy, got {tuple(sub.shape)}"
+                    f"subgoals must have shape (B, {self.n_subgoals}, N, 3) for this policy, "
+                    f"got {tuple(sub.shape)}"
                 )
             clouds = torch.cat([state[:, None], sub], dim=1)
         emb = self.embed(clouds.reshape(-1, *clouds.shape[2:])).reshape(b, self.n_clouds, -1)
@@ -128,13 +135,17 @@ class PolicyModel(nn.Module):
         """The training loss (scalar) on a normalised batch (``action`` (B, horizon, 8) is the target)."""
         action = batch["action"]
         if action.shape[1:] != (self.horizon, ACTION_DIM):
-            raise ValueError(f"action must have shape (B, {self.horizon}, {ACTION_DIM}), got {tuple(action.shape)}")
+            raise ValueError(
+                f"action must have shape (B, {self.horizon}, {ACTION_DIM}), got {tuple(action.shape)}"
+            )
         cond = self.condition(batch)
         if self.cfg.objective == "regression":
             return F.mse_loss(self.regress(cond), action)
         b = action.shape[0]
         noise = torch.randn(action.shape, generator=generator, device=action.device, dtype=action.dtype)
-        steps = torch.randint(0, self.cfg.num_train_timesteps, (b,), generator=generator, device=action.device)
+        steps = torch.randint(
+            0, self.cfg.num_train_timesteps, (b,), generator=generator, device=action.device
+        )
         noisy = self.noise_scheduler.add_noise(action, noise, steps)
         return F.mse_loss(self.unet(noisy, steps, cond), noise)
 
@@ -145,7 +156,9 @@ class PolicyModel(nn.Module):
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
-    def sample(self, cond: torch.Tensor, scheduler=None, generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample(
+        self, cond: torch.Tensor, scheduler=None, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """Condition (B, cond_dim) -> normalised chunks (B, horizon, 8).
 
         Diffusion: start from N(0, I) drawn with ``generator`` (a CPU generator is fine on any device)

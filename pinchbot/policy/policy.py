@@ -56,7 +56,7 @@ class PinchBotPolicy:
 
     # ------------------------------------------------------------------ episode control
     def reset(self, seed: int | None = None) -> None:
-        """Clear the action queue; with ``seed``, restart the sampling noise from it (None keeps the stream)."""
+        """Clear the action queue; with ``seed``, restart the sampling noise (None: keep the stream)."""
         self._queue.clear()
         if seed is not None:
             self.seed = int(seed)
@@ -66,8 +66,11 @@ class PinchBotPolicy:
         """Switch between DDPM and DDIM or change the number of denoising steps (e.g. "ddim", 10)."""
         from dataclasses import replace
 
-        cfg = replace(self.cfg, inference_scheduler=scheduler or self.cfg.inference_scheduler,
-                      num_inference_steps=num_inference_steps or self.cfg.num_inference_steps)
+        cfg = replace(
+            self.cfg,
+            inference_scheduler=scheduler or self.cfg.inference_scheduler,
+            num_inference_steps=num_inference_steps or self.cfg.num_inference_steps,
+        )
         self.cfg = cfg
         if cfg.objective == "diffusion":
             self.scheduler = make_inference_scheduler(cfg)
@@ -98,7 +101,12 @@ class PinchBotPolicy:
         out = []
         with torch.no_grad():
             for start in range(0, len(arr), batch_size):
-                part = np.stack([self._cloud(c, f"clouds[{start + i}]") for i, c in enumerate(arr[start:start + batch_size])])
+                part = np.stack(
+                    [
+                        self._cloud(c, f"clouds[{start + i}]")
+                        for i, c in enumerate(arr[start : start + batch_size])
+                    ]
+                )
                 out.append(self.model.embed(torch.as_tensor(part, device=self.device)).float().cpu().numpy())
         return np.concatenate(out, axis=0) if out else np.zeros((0, self.cfg.embed_dim), np.float32)
 
@@ -124,25 +132,38 @@ class PinchBotPolicy:
         if prev.shape == (PHYSICAL_ACTION_DIM,):
             prev = np.append(prev, -1.0)
         if prev.shape != (ACTION_DIM,) or not np.all(np.isfinite(prev)):
-            raise ValueError(f"observation agent_pos must be 8 finite numbers (previous action with gamma), got {prev.tolist()}")
+            raise ValueError(
+                "observation agent_pos must be 8 finite numbers (previous action with gamma), "
+                f"got {prev.tolist()}"
+            )
         # The training samples carry gamma -1 in the previous action (MISSION: HOME_ACTION + gamma -1).
         prev[PHYSICAL_ACTION_DIM] = -1.0
 
         def t(a):
             return torch.as_tensor(np.asarray(a, dtype=np.float32)[None], device=self.device)
 
-        batch = {"state": t(self._cloud(obs["point_cloud"], "observation point_cloud")),
-                 "prev_action": t(self.normalizer.normalize_action(prev))}
+        batch = {
+            "state": t(self._cloud(obs["point_cloud"], "observation point_cloud")),
+            "prev_action": t(self.normalizer.normalize_action(prev)),
+        }
         if self.conditioning == "goal":
             if "goal" not in obs:
-                raise ValueError("observation is missing 'goal' (the goal cloud), needed by a goal-conditioned policy")
+                raise ValueError(
+                    "observation is missing 'goal' (the goal cloud), needed by a goal-conditioned policy"
+                )
             batch["goal"] = t(self._cloud(obs["goal"], "observation goal"))
         else:
             if "subgoals" not in obs:
-                raise ValueError(f"observation is missing 'subgoals' ({self.n_subgoals}, N, 3), needed by a "
-                                 "sub-goal-conditioned policy")
+                raise ValueError(
+                    f"observation is missing 'subgoals' ({self.n_subgoals}, N, 3), needed by a "
+                    "sub-goal-conditioned policy"
+                )
             sub = np.asarray(obs["subgoals"])
             if sub.ndim != 3 or len(sub) != self.n_subgoals:
-                raise ValueError(f"observation subgoals must have shape ({self.n_subgoals}, N, 3), got {sub.shape}")
-            batch["subgoals"] = t(np.stack([self._cloud(c, f"observation subgoals[{i}]") for i, c in enumerate(sub)]))
+                raise ValueError(
+                    f"observation subgoals must have shape ({self.n_subgoals}, N, 3), got {sub.shape}"
+                )
+            batch["subgoals"] = t(
+                np.stack([self._cloud(c, f"observation subgoals[{i}]") for i, c in enumerate(sub)])
+            )
         return batch

@@ -62,23 +62,45 @@ class TrainLoopConfig:
 
     def __post_init__(self):
         check(_pos_int(self.steps), f"train.steps must be a positive integer, got {self.steps!r}")
-        check(self.epochs is None or self.epochs > 0, f"train.epochs must be positive or null, got {self.epochs!r}")
-        check(_pos_int(self.batch_size), f"train.batch_size must be a positive integer, got {self.batch_size!r}")
+        check(
+            self.epochs is None or self.epochs > 0,
+            f"train.epochs must be positive or null, got {self.epochs!r}",
+        )
+        check(
+            _pos_int(self.batch_size), f"train.batch_size must be a positive integer, got {self.batch_size!r}"
+        )
         check(self.lr > 0, f"train.lr must be positive, got {self.lr!r}")
         check(self.weight_decay >= 0, f"train.weight_decay must be >= 0, got {self.weight_decay!r}")
-        check(self.lr_scheduler in LR_SCHEDULES,
-              f"train.lr_scheduler must be one of {LR_SCHEDULES}, got {self.lr_scheduler!r}")
-        check(isinstance(self.warmup_steps, int) and self.warmup_steps >= 0,
-              f"train.warmup_steps must be an integer >= 0, got {self.warmup_steps!r}")
+        check(
+            self.lr_scheduler in LR_SCHEDULES,
+            f"train.lr_scheduler must be one of {LR_SCHEDULES}, got {self.lr_scheduler!r}",
+        )
+        check(
+            isinstance(self.warmup_steps, int) and self.warmup_steps >= 0,
+            f"train.warmup_steps must be an integer >= 0, got {self.warmup_steps!r}",
+        )
         check(self.ema_power > 0, f"train.ema_power must be positive, got {self.ema_power!r}")
-        check(0.0 <= self.ema_max_decay < 1.0, f"train.ema_max_decay must be in [0, 1), got {self.ema_max_decay!r}")
-        check(self.grad_clip_norm is None or self.grad_clip_norm > 0,
-              f"train.grad_clip_norm must be positive or null, got {self.grad_clip_norm!r}")
-        check(_pos_int(self.checkpoint_every),
-              f"train.checkpoint_every must be a positive integer, got {self.checkpoint_every!r}")
+        check(
+            0.0 <= self.ema_max_decay < 1.0,
+            f"train.ema_max_decay must be in [0, 1), got {self.ema_max_decay!r}",
+        )
+        check(
+            self.grad_clip_norm is None or self.grad_clip_norm > 0,
+            f"train.grad_clip_norm must be positive or null, got {self.grad_clip_norm!r}",
+        )
+        check(
+            _pos_int(self.checkpoint_every),
+            f"train.checkpoint_every must be a positive integer, got {self.checkpoint_every!r}",
+        )
         check(_pos_int(self.log_every), f"train.log_every must be a positive integer, got {self.log_every!r}")
-        check(isinstance(self.seed, int) and self.seed >= 0, f"train.seed must be an integer >= 0, got {self.seed!r}")
-        check(self.device in ("auto", "cpu", "cuda"), f"train.device must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
+        check(
+            isinstance(self.seed, int) and self.seed >= 0,
+            f"train.seed must be an integer >= 0, got {self.seed!r}",
+        )
+        check(
+            self.device in ("auto", "cpu", "cuda"),
+            f"train.device must be 'auto', 'cpu' or 'cuda', got {self.device!r}",
+        )
 
     def total_steps(self, samples_per_epoch: int, n_processes: int = 1) -> int:
         if self.epochs is None:
@@ -118,8 +140,10 @@ def _check_same_run(saved: TrainConfig, cfg: TrainConfig, run: Path) -> None:
     diff = [k for k in sorted(set(a) | set(b)) if k != "train.device" and a.get(k) != b.get(k)]
     if diff:
         shown = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:6])
-        raise ConfigError(f"{run} holds a run with a different config ({shown}); resume it with the same "
-                          "config or train into a new --out")
+        raise ConfigError(
+            f"{run} holds a run with a different config ({shown}); resume it with the same "
+            "config or train into a new --out"
+        )
 
 
 def _episodes(data):
@@ -142,8 +166,14 @@ def _accelerator(device: str):
     return Accelerator(cpu=device == "cpu")
 
 
-def train_policy(cfg: TrainConfig, data_path, out_dir, resume: bool = True, progress: bool = True,
-                 stop_after_steps: int | None = None) -> Path:
+def train_policy(
+    cfg: TrainConfig,
+    data_path,
+    out_dir,
+    resume: bool = True,
+    progress: bool = True,
+    stop_after_steps: int | None = None,
+) -> Path:
     """Train into ``out_dir`` and return it.
 
     data_path: an episode store (PATH.zarr) or a list of ``Episode``. resume: continue the run already
@@ -165,7 +195,9 @@ def train_policy(cfg: TrainConfig, data_path, out_dir, resume: bool = True, prog
     existing = (out / rd.CONFIG).exists()
     if existing:
         if not resume:
-            raise ValueError(f"{out} already holds a training run; resume it (--resume) or choose a new --out")
+            raise ValueError(
+                f"{out} already holds a training run; resume it (--resume) or choose a new --out"
+            )
         _check_same_run(load_config(TrainConfig, out / rd.CONFIG), cfg, out)
         info = rd.read_run_info(out)
         if info and info.get("finished"):
@@ -178,8 +210,11 @@ def train_policy(cfg: TrainConfig, data_path, out_dir, resume: bool = True, prog
     device, rank, main = accelerator.device, accelerator.process_index, accelerator.is_main_process
 
     torch.manual_seed(tc.seed)
-    normalizer = (Normalizer.from_json((out / rd.NORMALIZER).read_text()) if (out / rd.NORMALIZER).exists()
-                  else Normalizer.fit(episodes, rotation_step_deg=cfg.sampler.rotation_step_deg))
+    normalizer = (
+        Normalizer.from_json((out / rd.NORMALIZER).read_text())
+        if (out / rd.NORMALIZER).exists()
+        else Normalizer.fit(episodes, rotation_step_deg=cfg.sampler.rotation_step_deg)
+    )
     sampler = TrainingSampler(episodes, normalizer, cfg.sampler, device=device, seed=tc.seed)
     samples_per_epoch = len(episodes) * sampler.n_rotations
     total = tc.total_steps(samples_per_epoch, accelerator.num_processes)
@@ -191,9 +226,10 @@ def train_policy(cfg: TrainConfig, data_path, out_dir, resume: bool = True, prog
 
         load_pretrained_encoder(model.encoder, cfg.policy.pretrained, cfg.policy.encoder)
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay)
-    lr_schedule = get_scheduler(tc.lr_scheduler, optimizer, num_warmup_steps=tc.warmup_steps,
-                                num_training_steps=total)
+    optimizer = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay, foreach=True)
+    lr_schedule = get_scheduler(
+        tc.lr_scheduler, optimizer, num_warmup_steps=tc.warmup_steps, num_training_steps=total
+    )
     ema = EMAModel(model.parameters(), decay=tc.ema_max_decay, use_ema_warmup=True, power=tc.ema_power)
     g_data = torch.Generator().manual_seed(tc.seed * 7919 + 1 + rank)
     g_noise = torch.Generator(device=device).manual_seed(tc.seed * 7919 + 2 + rank)
@@ -218,8 +254,14 @@ def train_policy(cfg: TrainConfig, data_path, out_dir, resume: bool = True, prog
     elif main:
         save_config(cfg, out / rd.CONFIG)
         atomic_write_text(out / rd.NORMALIZER, normalizer.to_json() + "\n")
-    info = {"step": step, "total_steps": total, "finished": False, "data": data_name,
-            "episodes": len(episodes), "samples_per_epoch": samples_per_epoch}
+    info = {
+        "step": step,
+        "total_steps": total,
+        "finished": False,
+        "data": data_name,
+        "episodes": len(episodes),
+        "samples_per_epoch": samples_per_epoch,
+    }
     if main:
         rd.write_run_info(out, info)
 
@@ -236,16 +278,26 @@ def train_policy(cfg: TrainConfig, data_path, out_dir, resume: bool = True, prog
         ema.copy_to(unwrapped.parameters())
         ema_state = {k: v.detach().clone() for k, v in unwrapped.state_dict().items()}
         ema.restore(unwrapped.parameters())
-        state = {"step": step, "optimizer": optimizer.state_dict(), "lr_scheduler": lr_schedule.state_dict(),
-                 "ema": ema.state_dict(),
-                 "rng": {"torch": torch.get_rng_state(), "data": g_data.get_state(), "noise": g_noise.get_state()}}
+        state = {
+            "step": step,
+            "optimizer": optimizer.state_dict(),
+            "lr_scheduler": lr_schedule.state_dict(),
+            "ema": ema.state_dict(),
+            "rng": {"torch": torch.get_rng_state(), "data": g_data.get_state(), "noise": g_noise.get_state()},
+        }
         rd.save_checkpoint(out, raw, ema_state, state, step)
         logger.flush()
         rd.write_run_info(out, {**info, "step": step, "finished": step >= total})
 
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=total, initial=step, desc=f"train {out.name}", disable=not (progress and main), dynamic_ncols=True)
+    bar = tqdm(
+        total=total,
+        initial=step,
+        desc=f"train {out.name}",
+        disable=not (progress and main),
+        dynamic_ncols=True,
+    )
     stop_at = total if stop_after_steps is None else min(total, step + int(stop_after_steps))
     t0 = time.perf_counter()
     try:

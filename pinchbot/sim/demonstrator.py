@@ -38,11 +38,17 @@ class DemonstratorConfig:
     base_m: clay left under the fingertips (the bowl's floor).
     rx_small_deg / rx_large_deg: wall tilt of the last ring for a 7 cm / 12 cm bowl.
     d_open_m / d_final_m: fingertip distance of the opening / last ring (rings in between interpolate).
+    d_small_extra_m: added to d_final_m for a 7 cm bowl (tapering to 0 at 12 cm).
     spacing: pinch spacing along the ring as a fraction of the finger width (< 1 overlaps).
     pos_noise_m / angle_noise_deg / d_noise_m: the demonstrator's hand noise (std).
     tilt_gain: how much of the tilted wall's outward lean above the TCP the aim allows for.
     tilt_reach_m: the height of wall the shaping fingers take in (taller walls are pinched higher up).
     min_pinches / max_pinches: episode length bounds; finishing pinches fill up to the target.
+    finish_gain: a finishing pinch that widens the bowl aims this many times the radius error past the target.
+    wide_push_m / flare_push_m: how far past the target the last ring aims for the widest expansions /
+        for a 12 cm bowl (tapering to 0 at 7 cm).
+    bias_gain: how much of a ring's miss the next ring corrects for.
+    open_reach_m: how much further out the opening ring pushes for a 12 cm bowl (0 at 7 cm).
     tolerance_m: finishing pinches stop once the bowl radius is within this of the target.
     """
 
@@ -51,15 +57,21 @@ class DemonstratorConfig:
     rx_large_deg: float = 38.0
     d_open_m: float = 0.014
     d_final_m: float = 0.009
+    d_small_extra_m: float = 0.002
     spacing: float = 0.9
     pos_noise_m: float = 0.0012
     angle_noise_deg: float = 2.0
     d_noise_m: float = 0.0004
     tilt_gain: float = 0.6
-    tilt_reach_m: float = 0.045
+    tilt_reach_m: float = 0.07
+    finish_gain: float = 1.0
+    wide_push_m: float = 0.0025
+    open_reach_m: float = 0.012
+    flare_push_m: float = 0.002
+    bias_gain: float = 1.0
     min_pinches: int = 21
     max_pinches: int = 31
-    tolerance_m: float = 0.0012
+    tolerance_m: float = 0.0009
 
     def __post_init__(self):
         check(self.base_m >= 0, "demonstrator.base_m must be >= 0")
@@ -93,27 +105,51 @@ class Demonstrator:
         width = self.sim_config.gripper.width_m
         radius = diameter_m / 2
         rx_final = c.rx_small_deg + s * (c.rx_large_deg - c.rx_small_deg)
-        n_shaping = 1 if radius - r0 < 0.022 else 2
+        # Tall, near-vertical walls of small bowls hold more clay per cm: squeeze them less.
+        d_final = c.d_final_m + (1.0 - s) * c.d_small_extra_m
+        n_shaping = 1 if radius - r0 < 0.022 else 2 if radius - r0 < 0.034 else 3
         # The opening ring's outer finger closes just outside the cylinder (further in for small bowls).
-        rings = [dict(kind="open", radius=min(r0 + 0.003, radius - 0.006), rx=0.0, d=c.d_open_m)]
+        rings = [
+            dict(
+                kind="open", radius=min(r0 + 0.003 + s * c.open_reach_m, radius - 0.006), rx=0.0, d=c.d_open_m
+            )
+        ]
         for k in range(1, n_shaping + 1):
             f = k / n_shaping
-            rings.append(dict(kind="shape", radius=r0 + f * (radius - r0), rx=f * rx_final,
-                              d=c.d_open_m + f * (c.d_final_m - c.d_open_m)))
+            rings.append(
+                dict(
+                    kind="shape",
+                    radius=r0 + f * (radius - r0),
+                    rx=f * rx_final,
+                    d=c.d_open_m + f * (d_final - c.d_open_m),
+                )
+            )
+        # Flared walls spring back inwards a little, and the widest expansions (tall cylinders to wide
+        # bowls) fall short: aim the last ring past the target.
+        rings[-1]["radius"] += s * c.flare_push_m + (c.wide_push_m if n_shaping == 3 else 0.0)
         if n_shaping == 1:
             # Small bowls: a last ring to even the wall at the final radius.
-            rings.append(dict(kind="shape", radius=radius, rx=rx_final, d=c.d_final_m))
-        for ring in rings:
+            rings.append(dict(kind="shape", radius=radius, rx=rx_final, d=d_final))
+        for k, ring in enumerate(rings):
             mid = max(ring["radius"] - ring["d"] / 2, 0.012)
-            n = int(np.ceil(2 * np.pi * mid / (c.spacing * width)))
-            ring["n"] = int(np.clip(n + rng.integers(-1, 2), 5, 14))
-        # Leave a few pinches of the budget for the finishing touches.
+            # The last ring covers the whole wall; rings on the way may leave gaps the next one closes.
+            spacing = c.spacing * (1.0 if k == len(rings) - 1 else 1.4)
+            n = int(np.ceil(2 * np.pi * mid / (spacing * width)))
+            ring["n"] = int(np.clip(n + rng.integers(-1, 2), 4, 16))
+        # Leave a few pinches of the budget for the finishing touches; thin out the rings on the way first.
         while sum(r["n"] for r in rings) > c.max_pinches - 4:
-            max(rings[1:], key=lambda r: r["n"])["n"] -= 1
+            on_the_way = [r for r in rings[:-1] if r["n"] > 4]
+            max(on_the_way or rings, key=lambda r: r["n"])["n"] -= 1
         return rings
 
-    def demonstrate(self, height_m: float, diameter_m: float, seed: int, n_points: int = N_POINTS,
-                    world: ClayWorld | None = None) -> Episode:
+    def demonstrate(
+        self,
+        height_m: float,
+        diameter_m: float,
+        seed: int,
+        n_points: int = N_POINTS,
+        world: ClayWorld | None = None,
+    ) -> Episode:
         """Run the demonstrator from a fresh cylinder -> Episode with T+1 clouds and T actions."""
         if not DIAMETER_RANGE_M[0] - 1e-9 <= diameter_m <= DIAMETER_RANGE_M[1] + 1e-9:
             raise ValueError(f"bowl diameter must be in [0.07, 0.12] m, got {diameter_m}")
@@ -141,7 +177,7 @@ class Demonstrator:
                 pinch(target, offset + direction * i * 2 * np.pi / ring["n"])
             if ring["kind"] == "shape":
                 # Look at the result: what the ring missed by is corrected in the next one.
-                bias += bowl_radius(clouds[-1]) - ring["radius"]
+                bias += c.bias_gain * (bowl_radius(clouds[-1]) - ring["radius"])
         # Finishing touches: pinch the sector that is furthest off until the bowl is on target.
         final = dict(rings[-1])
         radius = diameter_m / 2
@@ -153,15 +189,25 @@ class Demonstrator:
             angles = np.linspace(0, 2 * np.pi, 24, endpoint=False)
             local = np.array([_local_rim(cloud, axis, phi)[0] for phi in angles])
             too_big = bowl_radius(cloud) > radius
-            phi = angles[np.argmax(local)] if too_big else angles[np.argmin(local)]
-            # Aim a little past the target, as a person would when correcting.
-            nudge = -c.tolerance_m if too_big else c.tolerance_m
+            worst = int(np.argmax(local) if too_big else np.argmin(local))
+            phi = angles[worst]
+            # Aim a little past the target, as a person would when correcting; a sector that lags
+            # far behind is pushed further.
+            nudge = (
+                -c.tolerance_m if too_big else c.tolerance_m + c.finish_gain * max(radius - local[worst], 0.0)
+            )
             # Pushing a bulge in, squeeze less (larger d) so less clay escapes sideways.
             d = final["d"] + (0.002 if too_big else 0.0)
             pinch(dict(final, radius=radius + nudge - 0.5 * bias, d=d), phi + rng.normal(0, 0.05))
-        return Episode(clouds=np.stack(clouds), actions=np.stack(actions), initial_height_m=height_m,
-                       goal_diameter_m=diameter_m, seed=seed, source="sim",
-                       info={"rings": [dict(r) for r in rings], "torn": world.torn})
+        return Episode(
+            clouds=np.stack(clouds),
+            actions=np.stack(actions),
+            initial_height_m=height_m,
+            goal_diameter_m=diameter_m,
+            seed=seed,
+            source="sim",
+            info={"rings": [dict(r) for r in rings], "torn": world.torn},
+        )
 
     def _pinch_action(self, rng, cloud, ring, phi) -> np.ndarray:
         c = self.config
@@ -181,7 +227,11 @@ class Demonstrator:
             r_tcp = ring["radius"] - d / 2
         else:
             # The outer finger's inner face at the rim should land on the ring radius.
-            r_tcp = ring["radius"] - (d / 2) / np.cos(t) - c.tilt_gain * np.clip(rim_h - z_rel, 0.0, c.tilt_reach_m) * np.tan(t)
+            r_tcp = (
+                ring["radius"]
+                - (d / 2) / np.cos(t)
+                - c.tilt_gain * np.clip(rim_h - z_rel, 0.0, c.tilt_reach_m) * np.tan(t)
+            )
         r_tcp += rng.normal(0, c.pos_noise_m)
         centre = np.asarray(STAGE_CENTER_XY_M)
         x, y = centre + r_tcp * np.array([np.cos(phi), np.sin(phi)])
@@ -191,7 +241,13 @@ class Demonstrator:
         return np.array([x, y, z, rx, ry, rz, d], dtype=np.float64)
 
 
-def demonstrate(height_m: float, diameter_m: float, seed: int, n_points: int = N_POINTS,
-                config: DemonstratorConfig | None = None, sim_config: SimConfig | None = None) -> Episode:
+def demonstrate(
+    height_m: float,
+    diameter_m: float,
+    seed: int,
+    n_points: int = N_POINTS,
+    config: DemonstratorConfig | None = None,
+    sim_config: SimConfig | None = None,
+) -> Episode:
     """One demonstration: a bowl of ``diameter_m`` from a cylinder of ``height_m`` (seeded)."""
     return Demonstrator(config, sim_config).demonstrate(height_m, diameter_m, seed, n_points)

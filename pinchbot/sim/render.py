@@ -28,13 +28,22 @@ def _centred_cm(cloud: np.ndarray) -> np.ndarray:
     return (c - [STAGE_CENTER_XY_M[0], STAGE_CENTER_XY_M[1], STAGE_TOP_Z_M]) * 100.0
 
 
-def draw_cloud(ax, cloud: np.ndarray, view: str = "oblique", title: str | None = None, colour=None,
-               size: float = 1.5, extent_cm: float = 7.5) -> None:
+def draw_cloud(
+    ax,
+    cloud: np.ndarray,
+    view: str = "oblique",
+    title: str | None = None,
+    colour=None,
+    size: float = 1.5,
+    extent_cm: float = 7.5,
+) -> None:
     """Scatter a cloud into a 3D axis, coloured by height unless ``colour`` is given."""
     p = _centred_cm(cloud)
     elev, azim = VIEWS[view]
     c = p[:, 2] if colour is None else colour
-    ax.scatter(p[:, 0], p[:, 1], p[:, 2], c=c, cmap="copper" if colour is None else None, s=size, linewidths=0)
+    ax.scatter(
+        p[:, 0], p[:, 1], p[:, 2], c=c, cmap="copper" if colour is None else None, s=size, linewidths=0
+    )
     ax.view_init(elev=elev, azim=azim)
     ax.set_xlim(-extent_cm, extent_cm)
     ax.set_ylim(-extent_cm, extent_cm)
@@ -47,7 +56,9 @@ def draw_cloud(ax, cloud: np.ndarray, view: str = "oblique", title: str | None =
         ax.set_title(title, fontsize=8)
 
 
-def render_views(cloud: np.ndarray, path: str | Path, title: str = "", views=("side", "oblique", "top")) -> Path:
+def render_views(
+    cloud: np.ndarray, path: str | Path, title: str = "", views=("side", "oblique", "top")
+) -> Path:
     """One PNG with ``views`` of a cloud."""
     plt = _figure()
     fig = plt.figure(figsize=(4 * len(views), 4))
@@ -56,8 +67,9 @@ def render_views(cloud: np.ndarray, path: str | Path, title: str = "", views=("s
     return _save(fig, path)
 
 
-def render_filmstrip(clouds, path: str | Path, titles=None, max_frames: int = 12, view: str = "oblique",
-                     columns: int = 6) -> Path:
+def render_filmstrip(
+    clouds, path: str | Path, titles=None, max_frames: int = 12, view: str = "oblique", columns: int = 6
+) -> Path:
     """A grid of frames (evenly spaced over the sequence, always the first and last) as one PNG."""
     plt = _figure()
     n = len(clouds)
@@ -71,8 +83,9 @@ def render_filmstrip(clouds, path: str | Path, titles=None, max_frames: int = 12
     return _save(fig, path)
 
 
-def render_comparison(cloud_a, cloud_b, path: str | Path, labels=("goal", "final"), view: str = "oblique",
-                      title: str = "") -> Path:
+def render_comparison(
+    cloud_a, cloud_b, path: str | Path, labels=("goal", "final"), view: str = "oblique", title: str = ""
+) -> Path:
     """Two clouds side by side and overlaid (a in blue, b in orange)."""
     plt = _figure()
     fig = plt.figure(figsize=(12, 4))

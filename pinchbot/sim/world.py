@@ -2,7 +2,7 @@
 
 Units: metres and degrees; robot base frame (``pinchbot.frames``). The stage top is the floor of
 the voxel grid. The initial state is a solid cylinder centred on the stage, of height 5-8 cm and
-constant volume ``SimConfig.volume_m3`` (120 cm^3: radius 2.76 cm at 5 cm, 2.19 cm at 8 cm), which
+constant volume ``SimConfig.volume_m3`` (150 cm^3: radius 3.09 cm at 5 cm, 2.44 cm at 8 cm), which
 gives bowls of 7 cm (tall, near-vertical walls) to 12 cm (flared walls) at wall thicknesses of
 8-10 mm.
 
@@ -50,7 +50,7 @@ class SimConfig:
     cell_m: float = 0.0025
     half_extent_m: float = 0.09
     grid_height_m: float = 0.14
-    volume_m3: float = 120e-6
+    volume_m3: float = 150e-6
     min_wall_m: float = 0.005
     max_push_cells: int = 4
     gripper: GripperConfig = field(default_factory=GripperConfig)
@@ -80,7 +80,7 @@ def validate_action(action) -> np.ndarray:
 
 
 def clip_to_workspace(action) -> tuple[np.ndarray, list[str]]:
-    """Clip the 7 physical dims to the workspace (Rz is wrapped into its window) -> (action, clipped names)."""
+    """Clip the 7 physical dims to the workspace (Rz wrapped into its window) -> (action, clipped names)."""
     from pinchbot.frames import ACTION_NAMES
 
     a = validate_action(action).copy()
@@ -111,6 +111,8 @@ class ClayWorld:
         self._owner = np.full(self.shape, -1, dtype=np.int8)
         self._swept = np.zeros(self.shape, dtype=np.bool_)
         self._visited = np.zeros(int(np.prod(self.shape)), dtype=np.int32)
+        self._dist = np.zeros(int(np.prod(self.shape)), dtype=np.int32)
+        self._demand = np.zeros(int(np.prod(self.shape)), dtype=np.float32)
         self._stamp = 0
         self._top_k = 0
         self._mesh = None
@@ -141,8 +143,13 @@ class ClayWorld:
         return float(self.occ.sum(dtype=np.float64) * self.h**3)
 
     def get_state(self) -> dict:
-        return {"occ": self.occ.copy(), "height_m": self.height_m, "torn": self.torn,
-                "torn_volume_m3": self.torn_volume_m3, "n_pinches": self.n_pinches}
+        return {
+            "occ": self.occ.copy(),
+            "height_m": self.height_m,
+            "torn": self.torn,
+            "torn_volume_m3": self.torn_volume_m3,
+            "n_pinches": self.n_pinches,
+        }
 
     def set_state(self, state: dict) -> None:
         self.occ = state["occ"].astype(np.float32).copy()
@@ -159,7 +166,7 @@ class ClayWorld:
         return self._mesh
 
     def sample_surface(self, n_points: int = 2048, seed: int | None = None) -> np.ndarray:
-        """``n_points`` points on the clay surface (n, 3) float32 [m]; seeded by ``seed`` or the world's RNG."""
+        """``n_points`` points on the clay surface (n, 3) float32 [m], seeded by ``seed`` or the world's RNG."""
         rng = self._rng if seed is None else np.random.default_rng(seed)
         verts, faces = self.surface_mesh()
         return sample_mesh(verts, faces, n_points, rng)
@@ -225,8 +232,14 @@ class ClayWorld:
         """Grid index box (lo, hi) around both fingers, cut above the clay (nothing to push there)."""
         g = self.config.gripper
         half_y = gap / 2 + g.thickness_m + g.curvature_m
-        corners = np.array([[x, y, z] for x in (-g.width_m / 2, g.width_m / 2) for y in (-half_y, half_y)
-                            for z in (-g.body_m, g.tip_m)])
+        corners = np.array(
+            [
+                [x, y, z]
+                for x in (-g.width_m / 2, g.width_m / 2)
+                for y in (-half_y, half_y)
+                for z in (-g.body_m, g.tip_m)
+            ]
+        )
         world = tcp + corners @ rot.T
         lo = np.floor((world.min(axis=0) - self.h - self.origin) / self.h).astype(np.int64)
         hi = np.ceil((world.max(axis=0) + self.h - self.origin) / self.h).astype(np.int64) + 1
@@ -239,13 +252,28 @@ class ClayWorld:
             return 0.0, 0.0
         self._clear_coverage()
         self._last_window = (lo, hi)
-        n = clay.finger_coverage(self.shape, self._cov, self._owner, lo, hi, self.origin, self.h, rot, tcp,
-                                 gap, self._geom)
+        n = clay.finger_coverage(
+            self.shape, self._cov, self._owner, lo, hi, self.origin, self.h, rot, tcp, gap, self._geom
+        )
         if n == 0:
             return 0.0, 0.0
         self._stamp += 1
-        return clay.push_and_flow(self.occ, self._cov, self._owner, self._swept, self._visited, self._stamp,
-                                  lo, hi, self.origin, self.h, dirs, self.config.max_push_cells)
+        return clay.push_and_flow(
+            self.occ,
+            self._cov,
+            self._owner,
+            self._swept,
+            self._visited,
+            self._dist,
+            self._demand,
+            self._stamp,
+            lo,
+            hi,
+            self.origin,
+            self.h,
+            dirs,
+            self.config.max_push_cells,
+        )
 
     def _update_top(self) -> None:
         filled = np.flatnonzero(self.occ.any(axis=(0, 1)))
@@ -263,12 +291,18 @@ class ClayWorld:
         """Remove the clay left between the pads (a wall thinner than ``min_wall_m``) -> lost volume [m^3]."""
         g = self.config.gripper
         lo, hi = self._window(pose.rotation, pose.position_m, d)
-        idx = np.stack(np.meshgrid(*[np.arange(a, b) for a, b in zip(lo, hi)], indexing="ij"), -1).reshape(-1, 3)
+        idx = np.stack(np.meshgrid(*[np.arange(a, b) for a, b in zip(lo, hi)], indexing="ij"), -1).reshape(
+            -1, 3
+        )
         q = (self.origin + (idx + 0.5) * self.h - pose.position_m) @ pose.rotation
         u = q[:, 0] / (g.width_m / 2)
         bend = g.curvature_m * np.clip(1 - u**2, 0, None)
-        between = (np.abs(q[:, 0]) <= g.width_m / 2) & (np.abs(q[:, 1] - bend) <= d / 2 + 0.5 * self.h) & \
-            (q[:, 2] <= g.tip_m) & (q[:, 2] >= -g.body_m)
+        between = (
+            (np.abs(q[:, 0]) <= g.width_m / 2)
+            & (np.abs(q[:, 1] - bend) <= d / 2 + 0.5 * self.h)
+            & (q[:, 2] <= g.tip_m)
+            & (q[:, 2] >= -g.body_m)
+        )
         cells = idx[between]
         lost = float(self.occ[cells[:, 0], cells[:, 1], cells[:, 2]].sum(dtype=np.float64)) * self.h**3
         if lost > 0.0:

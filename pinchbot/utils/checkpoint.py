@@ -34,7 +34,9 @@ def load_weights(path: str | Path) -> tuple[dict, dict]:
     with open(path, "rb") as f:
         head = f.read(2)
     if head[:1] == b"\x80" or head == b"PK":
-        raise ValueError(f"{path}: this is a pickled (torch.save) checkpoint; PinchBot only loads safetensors")
+        raise ValueError(
+            f"{path}: this is a pickled (torch.save) checkpoint; PinchBot only loads safetensors"
+        )
     try:
         tensors = {}
         with safe_open(str(path), framework="pt", device="cpu") as f:

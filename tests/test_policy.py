@@ -1,0 +1,167 @@
+"""The policy network and the run-time policy: conditioning layout, U-Net, action queue, seeding.
+
+No training here (see test_train.py and test_policy_overfit.py); weights are a seeded random init.
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from pinchbot.config import load_config
+from pinchbot.data.normalizer import Normalizer
+from pinchbot.data.sampler import TrainingSampler
+from pinchbot.data.synthetic import synthetic_episode
+from pinchbot.frames import HOME_ACTION
+from pinchbot.models.unet import UNET_PRESETS, ConditionalUnet1D
+from pinchbot.policy.modeling import PolicyModel, make_inference_scheduler
+from pinchbot.policy.policy import PinchBotPolicy
+from pinchbot.policy.train import TrainConfig
+
+TINY = [
+    "sampler.n_points=64",
+    "policy.encoder.preset=small",
+    "policy.unet_preset=small",
+    "policy.down_dims=[16,32,64]",
+    "policy.embed_dim=32",
+    "policy.head_hidden=[64,64]",
+    "policy.inference_scheduler=ddim",
+    "policy.num_inference_steps=4",
+]
+
+
+def _setup(*overrides, n_points=96):
+    cfg = load_config(TrainConfig, None, TINY + list(overrides))
+    episodes = [synthetic_episode(12, n_points, seed=s, diameter_m=d) for s, d in [(0, 0.08), (1, 0.12)]]
+    normalizer = Normalizer.fit(episodes, cfg.sampler.rotation_step_deg)
+    torch.manual_seed(0)
+    model = PolicyModel(cfg.policy, cfg.sampler).eval()
+    return cfg, episodes, normalizer, model
+
+
+def _obs(ep, t=0, subgoals=False):
+    obs = {"point_cloud": ep.clouds[t], "agent_pos": HOME_ACTION, "goal": ep.clouds[-1]}
+    if subgoals:
+        obs["subgoals"] = ep.clouds[[min(t + 8, ep.length), min(t + 16, ep.length)]]
+    return obs
+
+
+def test_unet_presets_have_the_reference_and_cpu_widths():
+    assert UNET_PRESETS["paper"]["down_dims"] == (256, 512, 1024)
+    assert UNET_PRESETS["small"]["down_dims"] == (32, 64, 128)
+
+
+def test_unet_output_depends_on_condition_and_diffusion_step():
+    torch.manual_seed(0)
+    net = ConditionalUnet1D(8, 10, down_dims=(16, 32, 64), step_embed_dim=16).eval()
+    x, c = torch.randn(2, 16, 8), torch.randn(2, 10)
+    y = net(x, torch.tensor([3, 3]), c)
+    assert y.shape == (2, 16, 8)
+    assert not torch.allclose(y, net(x, torch.tensor([50, 50]), c))  # FiLM sees the step embedding
+    assert not torch.allclose(y, net(x, 3, c + 1.0))  # ... and the global condition
+    with pytest.raises(ValueError, match="divisible by 4"):
+        net(torch.randn(1, 10, 8), 0, torch.randn(1, 10))
+
+
+def test_goal_conditioning_is_state_embedding_previous_action_goal_embedding():
+    cfg, episodes, normalizer, model = _setup()
+    batch = TrainingSampler(episodes, normalizer, cfg.sampler).get_batch([0, 5, 13])
+    with torch.no_grad():
+        cond = model.condition(batch)
+        e = cfg.policy.embed_dim
+        assert cond.shape == (3, 2 * e + 8)
+        torch.testing.assert_close(cond[:, :e], model.embed(batch["state"]))
+        torch.testing.assert_close(cond[:, e : e + 8], batch["prev_action"])
+        torch.testing.assert_close(cond[:, e + 8 :], model.embed(batch["goal"]))  # one shared encoder + head
+
+
+@pytest.mark.parametrize("weighting", [True, False])
+def test_subgoal_conditioning_is_previous_action_then_state_and_subgoals_weighted_by_0_9_power(weighting):
+    cfg, episodes, normalizer, model = _setup(
+        "sampler.conditioning=subgoal", f"policy.subgoal_weighting={weighting}"
+    )
+    batch = TrainingSampler(episodes, normalizer, cfg.sampler).get_batch([0, 7])
+    e = cfg.policy.embed_dim
+    n_clouds = (16 + 8) // 8  # N = (horizon + step) / step, counting the state
+    with torch.no_grad():
+        cond = model.condition(batch)
+        assert cond.shape == (2, 8 + n_clouds * e)
+        torch.testing.assert_close(cond[:, :8], batch["prev_action"])
+        clouds = [batch["state"], batch["subgoals"][:, 0], batch["subgoals"][:, 1]]
+        for i, cloud in enumerate(clouds):
+            w = 0.9**i if weighting else 1.0
+            torch.testing.assert_close(cond[:, 8 + i * e : 8 + (i + 1) * e], w * model.embed(cloud))
+
+
+def test_select_action_hands_out_four_actions_of_a_chunk_then_replans():
+    cfg, episodes, normalizer, model = _setup()
+    policy = PinchBotPolicy(model, normalizer, cfg.sampler, seed=5)
+    obs = _obs(episodes[0])
+    chunk = policy.predict_chunk(obs)
+    assert chunk.shape == (16, 8)
+    policy.reset(seed=5)
+    first = [policy.select_action(obs) for _ in range(4)]
+    np.testing.assert_array_equal(np.stack(first), chunk[:4])
+    fifth = policy.select_action(obs)  # the queue is empty: a new chunk with fresh noise
+    assert not np.array_equal(fifth, chunk[4]) and not np.array_equal(fifth, chunk[0])
+    assert fifth.shape == (8,)
+
+
+def test_same_seed_gives_the_same_chunk_and_another_seed_another():
+    cfg, episodes, normalizer, model = _setup()
+    policy = PinchBotPolicy(model, normalizer, cfg.sampler, seed=1)
+    obs = _obs(episodes[1], t=3)
+    a = policy.predict_chunk(obs)
+    policy.reset(seed=1)
+    np.testing.assert_array_equal(a, policy.predict_chunk(obs))
+    policy.reset(seed=2)
+    assert not np.array_equal(a, policy.predict_chunk(obs))
+
+
+def test_diffusion_samples_stay_in_the_clipped_normalised_range_for_ddpm_and_ddim():
+    cfg, episodes, normalizer, model = _setup()
+    batch = TrainingSampler(episodes, normalizer, cfg.sampler).get_batch([0, 1])
+    cond = model.condition(batch)
+    for name, steps in [("ddpm", 100), ("ddim", 10)]:
+        pcfg = type(cfg.policy)(
+            **{**cfg.policy.__dict__, "inference_scheduler": name, "num_inference_steps": steps}
+        )
+        scheduler = make_inference_scheduler(pcfg)
+        assert len(scheduler.timesteps) == steps
+        x = model.sample(cond, scheduler, torch.Generator().manual_seed(0))
+        assert x.shape == (2, 16, 8) and x.abs().max() <= 1.0 + 1e-6
+
+
+def test_large_observation_clouds_are_subsampled_deterministically_and_small_ones_rejected():
+    cfg, episodes, normalizer, model = _setup(n_points=200)
+    obs = _obs(episodes[0])
+    a = PinchBotPolicy(model, normalizer, cfg.sampler, seed=0).predict_chunk(obs)
+    b = PinchBotPolicy(model, normalizer, cfg.sampler, seed=0).predict_chunk(obs)
+    np.testing.assert_array_equal(a, b)
+    policy = PinchBotPolicy(model, normalizer, cfg.sampler, seed=0)
+    with pytest.raises(ValueError, match="has 50 points.*n_points=64"):
+        policy.predict_chunk({**obs, "point_cloud": obs["point_cloud"][:50]})
+
+
+def test_observation_without_goal_or_subgoals_is_rejected_by_name():
+    cfg, episodes, normalizer, model = _setup()
+    policy = PinchBotPolicy(model, normalizer, cfg.sampler)
+    obs = _obs(episodes[0])
+    with pytest.raises(ValueError, match="missing 'goal'"):
+        policy.select_action({k: v for k, v in obs.items() if k != "goal"})
+    with pytest.raises(ValueError, match="agent_pos"):
+        policy.select_action({**obs, "agent_pos": np.zeros(3)})
+    cfg, episodes, normalizer, model = _setup("sampler.conditioning=subgoal")
+    policy = PinchBotPolicy(model, normalizer, cfg.sampler)
+    with pytest.raises(ValueError, match="missing 'subgoals'"):
+        policy.select_action(obs)
+    with pytest.raises(ValueError, match=r"subgoals must have shape \(2, N, 3\)"):
+        policy.select_action({**obs, "subgoals": episodes[0].clouds[:3]})
+    assert policy.predict_chunk(_obs(episodes[0], subgoals=True)).shape == (16, 8)
+
+
+def test_embed_maps_metre_clouds_to_one_embedding_each():
+    cfg, episodes, normalizer, model = _setup()
+    policy = PinchBotPolicy(model, normalizer, cfg.sampler)
+    emb = policy.embed(episodes[0].clouds[:5], batch_size=2)
+    assert emb.shape == (5, cfg.policy.embed_dim) and emb.dtype == np.float32
+    np.testing.assert_allclose(emb[3], policy.embed(episodes[0].clouds[3:4])[0], rtol=1e-5, atol=1e-6)
