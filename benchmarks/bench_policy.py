@@ -81,7 +81,14 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--train-steps", type=int, default=3)
     ap.add_argument("--skip-paper", action="store_true", help="skip the (slow on CPU) paper-size networks")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (1: on a shared 2-core machine more threads oversubscribe it)",
+    )
     args = ap.parse_args()
+    torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     name = (
         torch.cuda.get_device_name(device)

@@ -159,15 +159,20 @@ def test_eval_figures_are_written(first_eval):
 
 
 @pytest.fixture(scope="module")
-def tiny_policy(tmp_path_factory):
-    """A few training steps of a small PointNet policy: enough to predict, quick to train."""
-    from pinchbot.config import load_config
-    from pinchbot.policy.train import TrainConfig, train_policy
-    from pinchbot.sim.demonstrator import demonstrate
+def tiny_policy(tmp_path_factory, first_eval, goal_cache):
+    """A few training steps of a small PointNet policy: enough to predict, quick to train.
 
-    eps = [demonstrate(0.06, 0.08, seed=1), demonstrate(0.06, 0.10, seed=2)]
+    It trains on the goal demonstrations already cached by ``first_eval`` (what it learns is beside
+    the point here; only that a real policy runs through the workers).
+    """
+    from pinchbot.config import load_config
+    from pinchbot.eval.goals import goal_episode
+    from pinchbot.policy.train import TrainConfig, train_policy
+
+    eps = [goal_episode(s, goal_cache) for s in goal_specs(CFG.goals_cm, CFG.runs, CFG.heights_m)]
     overrides = [
         "train.steps=4",
+        "train.batch_size=4",
         "train.warmup_steps=1",
         "train.device=cpu",
         "policy.encoder.name=pointnet",

@@ -1,7 +1,7 @@
 # PinchBot for a 2-core CPU: small DP3 PointNet + small U-Net (32, 64, 128), 512 points,
 # DDIM with 10 steps at inference (fast replanning). Trains to a usable policy on ~20 demonstrations
 # in minutes (`pinchbot demo` uses it). Differences from `paper`, and why: a higher learning rate
-# (5e-4) and short warm-up (200 steps) because the run is ~100x shorter; batch 32 for steadier steps.
+# (5e-4) and short warm-up (200 steps) because the run is ~100x shorter; batch 16 keeps a step cheap on 2 cores.
 sampler:
   horizon: 16
   subgoal_step: 8
@@ -28,7 +28,7 @@ policy:
   num_inference_steps: 10
 train:
   steps: 3000
-  batch_size: 32
+  batch_size: 16
   lr: 5.0e-4
   weight_decay: 1.0e-6
   lr_scheduler: cosine

@@ -87,17 +87,19 @@ BUDGETS = {
         "small",
         n_demos=10,
         train_preset="cpu-small",
-        # ~1 s per step on an idle 2-core machine at batch 8; 10 policies for Tables I + III.
+        # cpu-small networks, 40 steps at batch 8 (~0.5 s/step PointNet, ~2 s/step PointBERT on an
+        # idle 2-core machine): 10 policies for Tables I + III in about half an hour. Far from
+        # converged: it checks the whole pipeline; method comparisons need the paper budget.
         train_overrides=(
-            "train.steps=250",
+            "train.steps=40",
             "train.batch_size=8",
-            "train.warmup_steps=25",
-            "train.checkpoint_every=125",
+            "train.warmup_steps=5",
+            "train.checkpoint_every=20",
         ),
         pretrain_steps=100,
         pretrain_overrides=(("eval_shapes", 16), ("batch_size", 16)),
         runs=2,
-        max_actions=40,
+        max_actions=30,
         workers=2,
     ),
     "paper": Budget(

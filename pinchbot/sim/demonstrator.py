@@ -46,8 +46,9 @@ class DemonstratorConfig:
     min_pinches / max_pinches: episode length bounds; finishing pinches fill up to the target.
     finish_gain: a finishing pinch that widens the bowl aims this many times the radius error past the target.
     wide_push_m / flare_push_m: how far past the target the last ring aims for the widest expansions /
-        for a 12 cm bowl (tapering to 0 at 7 cm).
+        for a 12 cm bowl (tapering to 0 at 10 cm).
     bias_gain: how much of a ring's miss the next ring corrects for.
+    upright_pull_m: how far inside the target the last ring aims for bowls below 10.5 cm.
     open_reach_m: how much further out the opening ring pushes for a 12 cm bowl (0 at 7 cm).
     tolerance_m: finishing pinches stop once the bowl radius is within this of the target.
     """
@@ -63,12 +64,13 @@ class DemonstratorConfig:
     angle_noise_deg: float = 2.0
     d_noise_m: float = 0.0004
     tilt_gain: float = 0.6
-    tilt_reach_m: float = 0.07
+    tilt_reach_m: float = 0.09
     finish_gain: float = 1.0
     wide_push_m: float = 0.0025
     open_reach_m: float = 0.012
     flare_push_m: float = 0.002
     bias_gain: float = 1.0
+    upright_pull_m: float = 0.0006
     min_pinches: int = 21
     max_pinches: int = 31
     tolerance_m: float = 0.0009
@@ -126,7 +128,9 @@ class Demonstrator:
             )
         # Flared walls spring back inwards a little, and the widest expansions (tall cylinders to wide
         # bowls) fall short: aim the last ring past the target.
-        rings[-1]["radius"] += s * c.flare_push_m + (c.wide_push_m if n_shaping == 3 else 0.0)
+        push = max(s - 0.6, 0.0) / 0.4 * c.flare_push_m + (c.wide_push_m if n_shaping == 3 else 0.0)
+        # Near-vertical walls bulge out a little where the pinches squeeze clay sideways: aim inside.
+        rings[-1]["radius"] += push - (c.upright_pull_m if s < 0.7 else 0.0)
         if n_shaping == 1:
             # Small bowls: a last ring to even the wall at the final radius.
             rings.append(dict(kind="shape", radius=radius, rx=rx_final, d=d_final))

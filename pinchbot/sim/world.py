@@ -166,7 +166,7 @@ class ClayWorld:
         return self._mesh
 
     def sample_surface(self, n_points: int = 2048, seed: int | None = None) -> np.ndarray:
-        """``n_points`` points on the clay surface (n, 3) float32 [m], seeded by ``seed`` or the world's RNG."""
+        """``n_points`` surface points (n, 3) float32 [m], seeded by ``seed`` or the world's RNG."""
         rng = self._rng if seed is None else np.random.default_rng(seed)
         verts, faces = self.surface_mesh()
         return sample_mesh(verts, faces, n_points, rng)
