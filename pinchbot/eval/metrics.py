@@ -25,8 +25,8 @@ from scipy.spatial.distance import cdist
 from pinchbot.utils.io import validate_cloud
 
 DIAMETER_FRACTION = 0.95
-# Measured with benchmarks/bench_sim.py on demonstrator bowls (CD, EMD between two seeds' samplings).
-SAMPLING_FLOOR_MM = {"cd": 3.0, "emd": 3.0}
+# Measured with benchmarks/bench_sim.py: two 2048-point samplings of demonstrator bowls of 8-12 cm.
+SAMPLING_FLOOR_MM = {"cd": 4.2, "emd": 4.0}
 SAMPLING_FLOOR_NOTE = (
     "Sampling floor: two independent 2048-point samplings of one surface differ by about "
     f"{SAMPLING_FLOOR_MM['cd']:.1f} mm CD and {SAMPLING_FLOOR_MM['emd']:.1f} mm EMD."
