@@ -1,5 +1,122 @@
-"""``pinchbot demo``: the end-to-end main job."""
+"""``pinchbot demo``: the whole method end to end on the built-in clay simulator.
+
+Stages (each cached in ``--out``, so an interrupted demo resumes where it stopped):
+
+1. collect 20 demonstrations with the scripted demonstrator (heights 5-8 cm, diameters 7-12 cm);
+2. pre-train a small DP3 PointNet encoder on reconstruction (built-in offline corpus);
+3. train a ``cpu-small`` goal-conditioned diffusion policy (binary termination) from it, with
+   rotation augmentation;
+4. evaluate it closed-loop with collision projection on unseen 8, 10 and 12 cm goals
+   (demonstrator runs with held-out seeds), and the demonstrator itself on the same goals;
+5. print the result table and write ``report.md`` with figures.
+
+It reuses the experiment machinery of ``pinchbot.eval.experiments``: the same cache layout, so
+``pinchbot experiment ... --out DIR`` can continue from a demo's folder.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+DEMO_GOALS_CM = (8.0, 10.0, 12.0)
 
 
 def register(sub) -> None:
-    pass
+    p = sub.add_parser(
+        "demo",
+        help="end-to-end demo: demonstrations, pre-training, policy, closed-loop evaluation, report",
+        description="Collect demonstrations in the clay simulator, pre-train an encoder, train a cpu-small "
+        "goal-conditioned diffusion policy, evaluate it closed-loop on unseen 8/10/12 cm goals with "
+        "collision projection, and write a report. About 20 minutes on 2 cores (--quick: 3 minutes, "
+        "a smoke run of every stage). Run it again to reuse what finished.",
+    )
+    p.add_argument("--out", default="demo_out", help="output folder (default ./demo_out)")
+    p.add_argument("--quick", action="store_true", help="smoke run of every stage (about 3 minutes)")
+    p.add_argument("--workers", type=int, default=None, help="evaluation processes (default 2; 1 with --quick)")
+    p.set_defaults(func=_demo)
+
+
+def demo_budget(quick: bool):
+    from pinchbot.eval.experiments import Budget
+
+    if quick:
+        return Budget(
+            "demo-quick", n_demos=4, train_preset="cpu-small",
+            train_overrides=("train.steps=40", "train.batch_size=8", "train.warmup_steps=5",
+                             "train.checkpoint_every=20"),
+            pretrain_steps=20, pretrain_overrides=(("eval_shapes", 8), ("batch_size", 8)),
+            runs=1, goals_cm=(10.0,), max_actions=8, workers=1,
+        )
+    return Budget(
+        "demo", n_demos=20, train_preset="cpu-small",
+        train_overrides=("train.steps=2000", "train.checkpoint_every=250"),
+        pretrain_steps=300, pretrain_overrides=(("eval_shapes", 32),),
+        runs=1, goals_cm=DEMO_GOALS_CM, max_actions=45, workers=2,
+    )
+
+
+class _Clock:
+    """Stage timer with an estimate of the time left (planned durations, rescaled by what ran)."""
+
+    def __init__(self, plan: dict[str, float]):
+        self.plan, self.done, self.t0 = plan, {}, time.time()
+
+    def start(self, name: str) -> None:
+        left = sum(v for k, v in self.plan.items() if k not in self.done)
+        spent = sum(self.done.values())
+        planned_done = sum(self.plan[k] for k in self.done)
+        scale = spent / planned_done if planned_done > 30 else 1.0
+        self._t = time.time()
+        print(f"\n== {name}  (elapsed {_fmt(time.time() - self.t0)}, about {_fmt(left * scale)} left)", flush=True)
+
+    def stop(self, name: str) -> None:
+        self.done[name] = time.time() - self._t
+
+
+def _fmt(seconds: float) -> str:
+    m, s = divmod(int(seconds), 60)
+    return f"{m}m{s:02d}s"
+
+
+def run_demo(out: str | Path, quick: bool = False, workers: int | None = None) -> dict:
+    """Run (or resume) the demo in ``out``; returns the summary dict written to ``summary.json``."""
+    from pinchbot.eval.experiments import Experiment, Variant
+
+    budget = demo_budget(quick)
+    exp = Experiment(Path(out), budget, workers=workers)
+    variant = Variant("pointnet")
+    plan = ({"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10} if quick
+            else {"demonstrations": 60, "pre-training": 120, "training": 600, "evaluation": 240, "report": 30})
+    clock = _Clock(plan)
+
+    clock.start("demonstrations")
+    exp.demos()
+    clock.stop("demonstrations")
+    clock.start("pre-training")
+    exp.pretrained_encoder(variant.encoder)
+    clock.stop("pre-training")
+    clock.start("training")
+    exp.policy(variant)
+    clock.stop("training")
+    clock.start("evaluation")
+    policy_eval = exp.evaluation(variant, projection=True)
+    demo_eval = exp.demonstrator_row().eval_dir
+    clock.stop("evaluation")
+    clock.start("report")
+    from pinchbot.eval.demo_report import write_report
+
+    summary = write_report(exp.out, policy_eval, demo_eval, budget.goals_cm)
+    clock.stop("report")
+    print(f"\nfinished in {_fmt(time.time() - clock.t0)}")
+    return summary
+
+
+def _demo(args) -> int:
+    summary = run_demo(args.out, args.quick, args.workers)
+    print(summary["table_markdown"])
+    print(summary["verdict"])
+    print(f"report: {summary['report']}")
+    for p in summary["figures"]:
+        print(f"figure: {p}")
+    return 0

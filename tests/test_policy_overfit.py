@@ -23,6 +23,7 @@ LONG = pytest.mark.skipif(
     not os.environ.get("PINCHBOT_LONG_TESTS"), reason="minutes on a CPU; set PINCHBOT_LONG_TESTS=1"
 )
 N_POINTS = 96
+EXTRA = os.environ.get("PB_EXTRA", "").split()
 BASE = [
     f"sampler.n_points={N_POINTS}",
     "sampler.rotation_step_deg=0",
