@@ -88,6 +88,12 @@ def _coerce(value: Any, hint: Any, name: str) -> Any:
         return None
     if origin in (tuple, list) and isinstance(value, (list, tuple)):
         return tuple(value) if origin is tuple else list(value)
+    if hint is float and isinstance(value, str):
+        # YAML 1.1 reads "1e-4" (no dot) as a string; accept it as the number it is.
+        try:
+            return float(value)
+        except ValueError:
+            raise ConfigError(f"config field {name!r} must be a number, got {value!r}") from None
     if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if hint is int and isinstance(value, float) and value.is_integer():

@@ -22,6 +22,13 @@ from pathlib import Path
 DEMO_GOALS_CM = (8.0, 10.0, 12.0)
 
 
+def _pretrain_preset(name: str = "pretrain-cpu-small") -> tuple:
+    """The pre-training preset's fields (but the encoder and steps, which the budget sets)."""
+    from pinchbot.config import read_yaml_source
+
+    return tuple((k, v) for k, v in read_yaml_source(name).items() if k not in ("encoder", "steps"))
+
+
 def register(sub) -> None:
     p = sub.add_parser(
         "demo",
@@ -33,7 +40,9 @@ def register(sub) -> None:
     )
     p.add_argument("--out", default="demo_out", help="output folder (default ./demo_out)")
     p.add_argument("--quick", action="store_true", help="smoke run of every stage (about 3 minutes)")
-    p.add_argument("--workers", type=int, default=None, help="evaluation processes (default 2; 1 with --quick)")
+    p.add_argument(
+        "--workers", type=int, default=None, help="evaluation processes (default 2; 1 with --quick)"
+    )
     p.set_defaults(func=_demo)
 
 
@@ -42,17 +51,33 @@ def demo_budget(quick: bool):
 
     if quick:
         return Budget(
-            "demo-quick", n_demos=4, train_preset="cpu-small",
-            train_overrides=("train.steps=40", "train.batch_size=8", "train.warmup_steps=5",
-                             "train.checkpoint_every=20"),
-            pretrain_steps=20, pretrain_overrides=(("eval_shapes", 8), ("batch_size", 8)),
-            runs=1, goals_cm=(10.0,), max_actions=8, workers=1,
+            "demo-quick",
+            n_demos=4,
+            train_preset="cpu-small",
+            train_overrides=(
+                "train.steps=40",
+                "train.batch_size=8",
+                "train.warmup_steps=5",
+                "train.checkpoint_every=20",
+            ),
+            pretrain_steps=20,
+            pretrain_overrides=(("eval_shapes", 8), ("batch_size", 8)),
+            runs=1,
+            goals_cm=(10.0,),
+            max_actions=8,
+            workers=1,
         )
     return Budget(
-        "demo", n_demos=20, train_preset="cpu-small",
-        train_overrides=("train.steps=2000", "train.checkpoint_every=250"),
-        pretrain_steps=300, pretrain_overrides=(("eval_shapes", 32),),
-        runs=1, goals_cm=DEMO_GOALS_CM, max_actions=45, workers=2,
+        "demo",
+        n_demos=20,
+        train_preset="cpu-small",
+        train_overrides=("train.steps=2500", "train.batch_size=16", "train.checkpoint_every=250"),
+        pretrain_steps=300,
+        pretrain_overrides=_pretrain_preset(),
+        runs=1,
+        goals_cm=DEMO_GOALS_CM,
+        max_actions=45,
+        workers=2,
     )
 
 
@@ -68,7 +93,10 @@ class _Clock:
         planned_done = sum(self.plan[k] for k in self.done)
         scale = spent / planned_done if planned_done > 30 else 1.0
         self._t = time.time()
-        print(f"\n== {name}  (elapsed {_fmt(time.time() - self.t0)}, about {_fmt(left * scale)} left)", flush=True)
+        print(
+            f"\n== {name}  (elapsed {_fmt(time.time() - self.t0)}, about {_fmt(left * scale)} left)",
+            flush=True,
+        )
 
     def stop(self, name: str) -> None:
         self.done[name] = time.time() - self._t
@@ -86,8 +114,11 @@ def run_demo(out: str | Path, quick: bool = False, workers: int | None = None) -
     budget = demo_budget(quick)
     exp = Experiment(Path(out), budget, workers=workers)
     variant = Variant("pointnet")
-    plan = ({"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10} if quick
-            else {"demonstrations": 60, "pre-training": 120, "training": 600, "evaluation": 240, "report": 30})
+    plan = (
+        {"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10}
+        if quick
+        else {"demonstrations": 60, "pre-training": 120, "training": 600, "evaluation": 240, "report": 30}
+    )
     clock = _Clock(plan)
 
     clock.start("demonstrations")

@@ -23,7 +23,6 @@ LONG = pytest.mark.skipif(
     not os.environ.get("PINCHBOT_LONG_TESTS"), reason="minutes on a CPU; set PINCHBOT_LONG_TESTS=1"
 )
 N_POINTS = 96
-EXTRA = os.environ.get("PB_EXTRA", "").split()
 BASE = [
     f"sampler.n_points={N_POINTS}",
     "sampler.rotation_step_deg=0",
@@ -88,9 +87,9 @@ def test_regression_policy_overfits_two_demonstrations_and_emits_binary_gamma(tm
     )
     errors = _chunk_errors(cfg, policy, demos, states=3)
     assert errors.max() < 0.1, errors
-    for ep in demos:  # binary guidance: -1 while working, +1 on the last action
-        assert policy.predict_chunk(_obs(ep, 0))[0, 7] < -0.8
-        assert policy.predict_chunk(_obs(ep, ep.length - 1))[0, 7] > 0.8
+    for ep in demos:  # binary guidance: -1 while working; the stop token (+1) fills the chunk at the end
+        assert policy.predict_chunk(_obs(ep, 0))[:, 7].max() < -0.8
+        assert policy.predict_chunk(_obs(ep, ep.length - 1))[:, 7].mean() > 0.5
 
 
 @LONG

@@ -37,9 +37,6 @@ class PolicyConfig:
     subgoal_weighting: in the sub-goal variant, scale the i-th cloud's embedding (i = 0 the current
         state, then the sub-goals) by ``subgoal_discount ** i`` as the reference does.
     subgoal_discount: that factor (reference 0.9), in (0, 1].
-    prev_action_clip: clip the normalised previous action of the condition to [-c, c], or null. The home
-        pose (the previous action at t = 0) lies far outside the demonstrations' range in d (4 cm vs
-        ~1 cm: about +9 normalised), which makes the first state's condition an outlier.
     n_action_steps: actions handed out from each predicted chunk before replanning (paper 4).
     num_train_timesteps: DDPM training steps (paper 100).
     beta_schedule: DDPM noise schedule (paper "squaredcos_cap_v2").
@@ -60,7 +57,6 @@ class PolicyConfig:
     n_groups: int | None = None
     subgoal_weighting: bool = True
     subgoal_discount: float = 0.9
-    prev_action_clip: float | None = None
     n_action_steps: int = 4
     num_train_timesteps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
@@ -127,10 +123,6 @@ class PolicyConfig:
         check(
             0.0 < self.subgoal_discount <= 1.0,
             f"policy.subgoal_discount must be in (0, 1], got {self.subgoal_discount!r}",
-        )
-        check(
-            self.prev_action_clip is None or self.prev_action_clip > 0,
-            f"policy.prev_action_clip must be positive or null, got {self.prev_action_clip!r}",
         )
         check(
             _positive_int(self.n_action_steps),

@@ -113,8 +113,6 @@ class PolicyModel(nn.Module):
         """Batch (``state`` (B,N,3), ``prev_action`` (B,8), ``goal`` (B,N,3) or ``subgoals`` (B,S,N,3))
         -> condition (B, cond_dim)."""
         state, prev = batch["state"], batch["prev_action"]
-        if self.cfg.prev_action_clip is not None:
-            prev = prev.clamp(-self.cfg.prev_action_clip, self.cfg.prev_action_clip)
         b = state.shape[0]
         if self.conditioning == "goal":
             clouds = torch.stack([state, batch["goal"]], dim=1)

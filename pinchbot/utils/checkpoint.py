@@ -32,11 +32,12 @@ def load_weights(path: str | Path) -> tuple[dict, dict]:
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such checkpoint")
     with open(path, "rb") as f:
-        head = f.read(2)
-    if head[:1] == b"\x80" or head == b"PK":
-        raise ValueError(
-            f"{path}: this is a pickled (torch.save) checkpoint; PinchBot only loads safetensors"
-        )
+        head = f.read(9)
+    # safetensors: an 8-byte little-endian header length, then the JSON header.
+    header_len = int.from_bytes(head[:8], "little") if len(head) == 9 else -1
+    is_safetensors = head[8:9] == b"{" and 0 < header_len < path.stat().st_size
+    if not is_safetensors and (head[:2] == b"PK" or head[:1] == b"\x80"):
+        raise ValueError(f"{path}: this is a pickled (torch.save) checkpoint; PinchBot only loads safetensors")
     try:
         tensors = {}
         with safe_open(str(path), framework="pt", device="cpu") as f:
