@@ -32,15 +32,10 @@ class CountingEnv(gym.Wrapper):
 ENV_SEED = 7
 
 
-def world_seed(env_seed: int) -> int:
-    """The seed PinchPot-v0 gives its clay world on ``reset(seed=env_seed)`` (drawn from its np_random)."""
-    return int(gym.utils.seeding.np_random(env_seed)[0].integers(2**31))
-
-
 @pytest.fixture(scope="module")
 def demo():
-    """A demonstration made in a world seeded as the env seeds its world for ENV_SEED."""
-    return demonstrate(height_m=0.06, diameter_m=0.09, seed=world_seed(ENV_SEED))
+    """A demonstration with ENV_SEED: PinchPot-v0 seeds its world with the reset seed, as the demonstrator."""
+    return demonstrate(height_m=0.06, diameter_m=0.09, seed=ENV_SEED)
 
 
 @pytest.fixture(scope="module")
@@ -48,11 +43,6 @@ def env():
     return CountingEnv(make_env(100))
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="the demonstrator executes float64 actions but an Episode stores float32 ones, and the voxel clay "
-    "is sensitive to 1e-8 m; passes once the world executes float32-rounded actions (checked by hand)",
-)
 def test_replaying_a_demonstration_through_the_loop_ends_at_its_final_state(env, demo):
     result = rollout(
         env,

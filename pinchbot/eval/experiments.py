@@ -326,9 +326,14 @@ def _record(exp: Experiment, name: str, seconds: float, paths: list) -> None:
 
     log = exp.out / "experiments.json"
     done = json.loads(log.read_text()) if log.exists() else {}
-    done[name] = {
-        "budget": exp.budget.name,
-        "wall_time_s": round(seconds, 1),
-        "outputs": [str(p) for p in paths],
-    }
+    # Every run is kept: a rebuild from cached results must not hide what the first run cost.
+    runs = done.get(name, {}).get("runs", [])
+    runs.append(
+        {
+            "at": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "budget": exp.budget.name,
+            "wall_time_s": round(seconds, 1),
+        }
+    )
+    done[name] = {"outputs": [str(p) for p in paths], "runs": runs}
     atomic_write_json(log, done)

@@ -58,15 +58,16 @@ def plot_metric_curves(variants: dict, out_png: str | Path, goal_cm: float | Non
     ``emd_every_step``; otherwise only the final EMD is drawn (a marker at the mean action count).
     """
     plt, fig, (ax_cd, ax_emd) = _figure(1, 2, figsize=(11, 4))
-    for label, eval_dir in variants.items():
+    colours = plt.cm.tab20(np.linspace(0, 1, 20))
+    for k, (label, eval_dir) in enumerate(variants.items()):
         recs = load_episodes(eval_dir, goal_cm)
         if not recs:
             continue
         cd = _padded([[r["initial"]["cd_mm"]] + [s["cd_mm"] for s in r["steps"]] for r in recs])
         x = np.arange(cd.shape[1])
-        (line,) = ax_cd.plot(x, cd.mean(0), label=label)
+        (line,) = ax_cd.plot(x, cd.mean(0), label=label, color=colours[k % 20])
         ax_cd.fill_between(
-            x, cd.mean(0) - cd.std(0), cd.mean(0) + cd.std(0), alpha=0.15, color=line.get_color()
+            x, cd.mean(0) - cd.std(0), cd.mean(0) + cd.std(0), alpha=0.1, color=line.get_color()
         )
         if all(s["emd_mm"] is not None for r in recs for s in r["steps"]) and recs[0]["initial"].get(
             "emd_mm"

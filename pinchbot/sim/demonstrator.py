@@ -242,7 +242,8 @@ class Demonstrator:
         z = STAGE_TOP_Z_M + z_rel + rng.normal(0, c.pos_noise_m)
         rz = float(wrap_rz_deg(np.rad2deg(phi) + 90.0 + rng.normal(0, c.angle_noise_deg)))
         ry = rng.normal(0, c.angle_noise_deg)
-        return np.array([x, y, z, rx, ry, rz, d], dtype=np.float64)
+        # Executed exactly as stored (float32), so replaying an Episode reproduces it bit for bit.
+        return np.array([x, y, z, rx, ry, rz, d], dtype=np.float32).astype(np.float64)
 
 
 def demonstrate(

@@ -95,7 +95,9 @@ class PinchPotEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}")
         height = float(options.get("height_m", DEFAULT_HEIGHT_M))
-        self.world.reset(height, seed=int(self.np_random.integers(2**31)))
+        # The world's sampling seed: the reset seed itself when given (so env and demonstrator
+        # runs with one seed observe the same clouds), else drawn from the env's generator.
+        self.world.reset(height, seed=seed if seed is not None else int(self.np_random.integers(2**31)))
         if options.get("goal_cloud") is not None:
             goal = validate_cloud(options["goal_cloud"], "goal_cloud")
             if len(goal) != self.n_points:
