@@ -91,7 +91,7 @@ def test_previous_action_is_home_at_the_start_and_chunks_repeat_the_last_action(
         e, t = s.episode_and_step(i)
         acts = episodes[e].actions
         prev = HOME_ACTION[:7] if t == 0 else acts[t - 1]
-        assert np.allclose(norm.unnormalize_action(b["prev_action"][i].numpy())[:7], prev, atol=1e-5)
+        assert np.allclose(norm.unnormalize_prev_action(b["prev_action"][i].numpy())[:7], prev, atol=1e-5)
         want = acts[np.minimum(np.arange(t, t + 16), len(acts) - 1)]
         assert np.allclose(norm.unnormalize_action(b["action"][i].numpy())[:, :7], want, atol=1e-5)
 
@@ -112,7 +112,7 @@ def test_rotation_augmentation_rotates_actions_with_clouds(episodes, norm):
         )
         chunk = norm.unnormalize_action(b["action"][i].numpy())[:, :7]
         assert np.allclose(chunk, rot.actions[np.minimum(np.arange(t, t + 16), T - 1)], atol=1e-4)
-        prev = norm.unnormalize_action(b["prev_action"][i].numpy())[:7]
+        prev = norm.unnormalize_prev_action(b["prev_action"][i].numpy())[:7]
         want_prev = (
             rotate_actions_np(HOME_ACTION[:7].astype(np.float64), float(angles[i]))
             if t == 0

@@ -4,11 +4,8 @@ The demonstrations come from the scripted demonstrator with its hand noise switc
 pinches: the chunks are the demonstrator's plan, not memorised jitter), two different goals, no
 rotation augmentation. Errors are in normalised action units (each dimension in [-1, 1]).
 
-Each test trains for hundreds to thousands of steps (minutes on a shared 2-core CPU, far over the
-suite's budget), so they run only with ``PINCHBOT_LONG_TESTS=1`` (e.g. nightly or on a GPU machine).
+These are the suite's longest tests (about 1, 0.5 and 3.5 minutes on a busy 2-core CPU).
 """
-
-import os
 
 import numpy as np
 import pytest
@@ -19,9 +16,6 @@ from pinchbot.frames import HOME_ACTION
 from pinchbot.policy.loading import load_policy
 from pinchbot.policy.train import TrainConfig, train_policy
 
-LONG = pytest.mark.skipif(
-    not os.environ.get("PINCHBOT_LONG_TESTS"), reason="minutes on a CPU; set PINCHBOT_LONG_TESTS=1"
-)
 N_POINTS = 96
 BASE = [
     f"sampler.n_points={N_POINTS}",
@@ -74,7 +68,6 @@ def _chunk_errors(cfg, policy, demos, states):
     return np.array(errors)
 
 
-@LONG
 def test_regression_policy_overfits_two_demonstrations_and_emits_binary_gamma(tmp_path, demos):
     cfg, policy = _train(
         tmp_path,
@@ -92,7 +85,6 @@ def test_regression_policy_overfits_two_demonstrations_and_emits_binary_gamma(tm
         assert policy.predict_chunk(_obs(ep, ep.length - 1))[:, 7].mean() > 0.5
 
 
-@LONG
 def test_progress_guidance_gamma_increases_along_a_demonstration(tmp_path, demos):
     cfg, policy = _train(
         tmp_path,
@@ -113,7 +105,6 @@ def test_progress_guidance_gamma_increases_along_a_demonstration(tmp_path, demos
         assert gamma[-1] - gamma[0] > 1.2  # progress rises from about -1 towards +1
 
 
-@LONG
 def test_small_diffusion_policy_overfits_two_demonstrations(tmp_path, demos):
     cfg, policy = _train(
         tmp_path,

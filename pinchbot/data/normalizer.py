@@ -5,9 +5,10 @@ the data; gamma (column 7 of an 8-D action) is already in [-1, 1] and passes thr
 A dimension with zero range maps to 0 at its value (offset by the mid-point, scale 1).
 Clouds: ``(p - REFERENCE_CLOUD_CENTER_M) * REFERENCE_CLOUD_SCALE`` (x10), as in the reference.
 
-The home pose used as the first "previous action" lies outside the data range in ``d`` (4 cm
-versus 0.8-1.6 cm), so its normalised value is outside [-1, 1]; that is expected and harmless (it
-is conditioning, not a diffusion target).
+The previous action is conditioning (Diffusion Policy's ``agent_pos``), normalised with its own
+range: the action range widened to hold the home pose, which lies far outside the demonstrated
+``d`` and ``z`` (4 cm versus 0.8-1.6 cm in d). Normalised with the action range the home pose
+would sit at about +10 in d, an outlier condition at t = 0 that the diffusion policy fits badly.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from pinchbot.frames import PHYSICAL_ACTION_DIM, REFERENCE_CLOUD_CENTER_M, REFERENCE_CLOUD_SCALE
+from pinchbot.frames import HOME_ACTION, PHYSICAL_ACTION_DIM, REFERENCE_CLOUD_CENTER_M, REFERENCE_CLOUD_SCALE
 
 _ZERO_RANGE = 1e-9
 
@@ -31,6 +32,12 @@ def _like(ref, values: np.ndarray):
             values, dtype=ref.dtype if ref.is_floating_point() else torch.float32, device=ref.device
         )
     return values.astype(np.result_type(np.asarray(ref).dtype, np.float32), copy=False)
+
+
+def _affine_stats(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mid-point, half-range) mapping [lo, hi] to [-1, 1]; a zero range keeps scale 1."""
+    half = (hi - lo) / 2.0
+    return (hi + lo) / 2.0, np.where(half > _ZERO_RANGE, half, 1.0)
 
 
 class Normalizer:
@@ -61,9 +68,9 @@ class Normalizer:
         self.cloud_scale = float(cloud_scale)
         if not self.cloud_scale > 0:
             raise ValueError(f"Normalizer: cloud_scale must be > 0, got {cloud_scale}")
-        half = (self.action_max - self.action_min) / 2.0
-        self._offset = (self.action_max + self.action_min) / 2.0
-        self._half = np.where(half > _ZERO_RANGE, half, 1.0)
+        self._stats = {"action": _affine_stats(self.action_min, self.action_max)}
+        home = HOME_ACTION[:PHYSICAL_ACTION_DIM].astype(np.float64)
+        self._stats["prev"] = _affine_stats(np.minimum(self.action_min, home), np.maximum(self.action_max, home))
 
     # ----------------------------------------------------------------------------- fitting
     @classmethod
@@ -91,12 +98,19 @@ class Normalizer:
         """(..., 7) or (..., 8) normalised -> physical (gamma unchanged). numpy or torch."""
         return self._affine(a, forward=False)
 
-    def _affine(self, a, forward: bool):
+    def normalize_prev_action(self, a):
+        """The previous action (conditioning), with the range that also holds the home pose."""
+        return self._affine(a, forward=True, which="prev")
+
+    def unnormalize_prev_action(self, a):
+        return self._affine(a, forward=False, which="prev")
+
+    def _affine(self, a, forward: bool, which: str = "action"):
         if a.shape[-1] not in (PHYSICAL_ACTION_DIM, PHYSICAL_ACTION_DIM + 1):
             raise ValueError(
                 f"Normalizer: actions must have 7 or 8 entries in the last dim, got shape {tuple(a.shape)}"
             )
-        off, half = self._stats_like(a)
+        off, half = self._stats_like(a, which)
         phys = a[..., :PHYSICAL_ACTION_DIM]
         out = (phys - off) / half if forward else phys * half + off
         if a.shape[-1] == PHYSICAL_ACTION_DIM:
@@ -107,14 +121,15 @@ class Normalizer:
             return torch.cat([out, a[..., PHYSICAL_ACTION_DIM:]], dim=-1)
         return np.concatenate([out, a[..., PHYSICAL_ACTION_DIM:]], axis=-1)
 
-    def _stats_like(self, a):
+    def _stats_like(self, a, which: str):
         """(offset, half-range) as ``a``'s kind; torch copies are cached per dtype and device."""
+        offset, half = self._stats[which]
         if not type(a).__module__.startswith("torch"):
-            return _like(a, self._offset), _like(a, self._half)
-        key = (a.dtype, a.device)
+            return _like(a, offset), _like(a, half)
+        key = (which, a.dtype, a.device)
         cache = self.__dict__.setdefault("_torch_cache", {})
         if key not in cache:
-            cache[key] = (_like(a, self._offset), _like(a, self._half))
+            cache[key] = (_like(a, offset), _like(a, half))
         return cache[key]
 
     # ----------------------------------------------------------------------------- clouds

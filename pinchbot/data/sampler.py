@@ -8,7 +8,8 @@ A sample is one (episode, t) pair, t = 0 .. T-1 (the state before action t). Wit
 * ``state`` (B, N, 3): cloud t; ``goal`` (B, N, 3): cloud T (the episode's final state);
 * ``subgoals`` (B, S, N, 3), S = horizon // subgoal_step: clouds min(t + j * step, T), j = 1..S,
   i.e. clamped to the final state, never past it (only with ``conditioning="subgoal"``);
-* ``prev_action`` (B, 8): action t-1, or ``HOME_ACTION`` at t = 0; its gamma is always -1;
+* ``prev_action`` (B, 8): action t-1, or ``HOME_ACTION`` at t = 0, normalised with
+  ``Normalizer.normalize_prev_action`` (its range holds the home pose); its gamma is always -1;
 * ``action`` (B, horizon, 8): actions t .. t+horizon-1, indices past T-1 repeat the last action.
   Gamma (column 7) is the gamma of the action whose index is used, so
   ``binary``: +1 on the episode's last action (index T-1) and -1 on every other real action; the
@@ -207,10 +208,10 @@ class TrainingSampler:
         chunk = self.actions[a0[:, None] + a_idx]  # (B, H, 7)
         prev = torch.where((t > 0)[:, None], self.actions[a0 + torch.clamp(t - 1, min=0)], self._home)
         both = rotate_actions_torch(torch.cat([chunk, prev[:, None]], dim=1), angles)
-        both = self.normalizer.normalize_action(both)
         gamma = self._gamma(a_idx, T)
-        action = torch.cat([both[:, :-1], gamma[..., None]], dim=-1)
-        prev_action = torch.cat([both[:, -1], torch.full((b, 1), -1.0, device=dev)], dim=-1)
+        action = torch.cat([self.normalizer.normalize_action(both[:, :-1]), gamma[..., None]], dim=-1)
+        prev = self.normalizer.normalize_prev_action(both[:, -1])
+        prev_action = torch.cat([prev, torch.full((b, 1), -1.0, device=dev)], dim=-1)
 
         out = {"state": clouds[:b], "goal": clouds[b : 2 * b], "prev_action": prev_action, "action": action}
         if self.cfg.conditioning == "subgoal":

@@ -144,7 +144,7 @@ class PinchBotPolicy:
 
         batch = {
             "state": t(self._cloud(obs["point_cloud"], "observation point_cloud")),
-            "prev_action": t(self.normalizer.normalize_action(prev)),
+            "prev_action": t(self.normalizer.normalize_prev_action(prev)),
         }
         if self.conditioning == "goal":
             if "goal" not in obs:
