@@ -70,7 +70,9 @@ class Normalizer:
             raise ValueError(f"Normalizer: cloud_scale must be > 0, got {cloud_scale}")
         self._stats = {"action": _affine_stats(self.action_min, self.action_max)}
         home = HOME_ACTION[:PHYSICAL_ACTION_DIM].astype(np.float64)
-        self._stats["prev"] = _affine_stats(np.minimum(self.action_min, home), np.maximum(self.action_max, home))
+        self._stats["prev"] = _affine_stats(
+            np.minimum(self.action_min, home), np.maximum(self.action_max, home)
+        )
 
     # ----------------------------------------------------------------------------- fitting
     @classmethod
