@@ -47,26 +47,13 @@ def register(sub) -> None:
 
 
 def demo_budget(quick: bool):
-    from pinchbot.eval.experiments import Budget
+    """The demo's sizes; ``--quick`` is the experiments' ``tiny`` smoke budget."""
+    from dataclasses import replace
+
+    from pinchbot.eval.experiments import BUDGETS, Budget
 
     if quick:
-        return Budget(
-            "demo-quick",
-            n_demos=4,
-            train_preset="cpu-small",
-            train_overrides=(
-                "train.steps=40",
-                "train.batch_size=8",
-                "train.warmup_steps=5",
-                "train.checkpoint_every=20",
-            ),
-            pretrain_steps=20,
-            pretrain_overrides=(("eval_shapes", 8), ("batch_size", 8)),
-            runs=1,
-            goals_cm=(10.0,),
-            max_actions=8,
-            workers=1,
-        )
+        return replace(BUDGETS["tiny"], name="demo-quick")
     return Budget(
         "demo",
         n_demos=20,
