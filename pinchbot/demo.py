@@ -58,12 +58,12 @@ def demo_budget(quick: bool):
         "demo",
         n_demos=20,
         train_preset="cpu-small",
-        train_overrides=("train.steps=2500", "train.batch_size=16", "train.checkpoint_every=250"),
+        train_overrides=("train.steps=6000", "train.batch_size=16", "train.checkpoint_every=500"),
         pretrain_steps=300,
         pretrain_overrides=_pretrain_preset(),
         runs=1,
         goals_cm=DEMO_GOALS_CM,
-        max_actions=45,
+        max_actions=60,
         workers=2,
     )
 
@@ -104,7 +104,7 @@ def run_demo(out: str | Path, quick: bool = False, workers: int | None = None) -
     plan = (
         {"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10}
         if quick
-        else {"demonstrations": 60, "pre-training": 120, "training": 600, "evaluation": 240, "report": 30}
+        else {"demonstrations": 60, "pre-training": 120, "training": 480, "evaluation": 300, "report": 30}
     )
     clock = _Clock(plan)
 
