@@ -136,17 +136,17 @@ def push_and_flow(
                 if c <= 0.0:
                     continue
                 cap = 1.0 - c
-                ex = occ[i, j, k] - cap
-                if ex <= 1e-7:
+                excess = occ[i, j, k] - cap
+                if excess <= 1e-7:
                     continue
                 occ[i, j, k] = cap
-                moved += ex
+                moved += excess
                 f = owner[i, j, k]
                 src_pos.append(
                     (origin[0] + (i + 0.5) * h, origin[1] + (j + 0.5) * h, origin[2] + (k + 0.5) * h)
                 )
                 src_dir.append((push_dirs[f, 0], push_dirs[f, 1], push_dirs[f, 2]))
-                src_ex.append(ex)
+                src_ex.append(excess)
                 src_last.append(i * ny * nz + j * nz + k)
     n = len(src_ex)
     ex = np.array(src_ex) if n > 0 else np.zeros(0)
