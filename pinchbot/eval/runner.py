@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -139,12 +138,15 @@ def _load_policy(policy, device: str):
     return pinchbot.load_policy(policy, device=device, seed=0)
 
 
+# Torch threads per evaluating process (see ``evaluate``): episodes are simulator-bound, so one
+# thread costs little, and every process computes bit-identical actions.
+EVAL_TORCH_THREADS = 1
 # Worker state (one env and one policy per process).
 _WORKER: dict = {}
 
 
 def _init_worker(policy, cfg: EvalConfig, cache_dir: str, threads: int | None = None) -> None:
-    if threads is not None:  # worker processes split the machine's cores between them
+    if threads is not None:
         import torch
 
         torch.set_num_threads(max(1, threads))
@@ -273,10 +275,18 @@ def evaluate(
     bar = _progress(len(specs), len(records), progress, f"eval {out_dir.name}")
     try:
         if todo and cfg.workers == 1:
-            _init_worker(policy, cfg, cache_dir)
-            for s in todo:
-                records[s.name] = _worker_episode(s, str(out_dir))
-                _tick(bar, records[s.name])
+            import torch
+
+            # The policy runs single-threaded here as in the workers: torch's results depend on the
+            # thread count in the last bits, and the clay amplifies that, so 1 and K workers agree.
+            threads = torch.get_num_threads()
+            _init_worker(policy, cfg, cache_dir, EVAL_TORCH_THREADS)
+            try:
+                for s in todo:
+                    records[s.name] = _worker_episode(s, str(out_dir))
+                    _tick(bar, records[s.name])
+            finally:
+                torch.set_num_threads(threads)
         elif todo:
             _run_pool(policy, cfg, cache_dir, todo, out_dir, records, bar)
     finally:
@@ -293,12 +303,11 @@ def _run_pool(policy, cfg, cache_dir, todo, out_dir, records, bar) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     workers = min(cfg.workers, len(todo))
-    threads = max(1, (os.cpu_count() or 1) // workers)
     with ProcessPoolExecutor(
         workers,
         mp_context=mp.get_context("spawn"),
         initializer=_init_worker,
-        initargs=(policy, cfg, cache_dir, threads),
+        initargs=(policy, cfg, cache_dir, EVAL_TORCH_THREADS),
     ) as pool:
         futures = {pool.submit(_worker_episode, s, str(out_dir)): s for s in todo}
         try:
