@@ -69,24 +69,17 @@ def demo_budget(quick: bool):
 
 
 class _Clock:
-    """Stage timer with an estimate of the time left (planned durations, rescaled by what ran)."""
+    """Stage timer with an estimate of the time left (the planned durations of the stages to come)."""
 
     def __init__(self, plan: dict[str, float]):
-        self.plan, self.done, self.t0 = plan, {}, time.time()
+        self.plan, self.done, self.t0 = plan, set(), time.time()
 
     def start(self, name: str) -> None:
         left = sum(v for k, v in self.plan.items() if k not in self.done)
-        spent = sum(self.done.values())
-        planned_done = sum(self.plan[k] for k in self.done)
-        scale = spent / planned_done if planned_done > 30 else 1.0
-        self._t = time.time()
-        print(
-            f"\n== {name}  (elapsed {_fmt(time.time() - self.t0)}, about {_fmt(left * scale)} left)",
-            flush=True,
-        )
+        print(f"\n== {name}  (elapsed {_fmt(time.time() - self.t0)}, about {_fmt(left)} left)", flush=True)
 
     def stop(self, name: str) -> None:
-        self.done[name] = time.time() - self._t
+        self.done.add(name)
 
 
 def _fmt(seconds: float) -> str:
