@@ -101,48 +101,16 @@ def verdict(s: dict) -> str:
     )
 
 
-def _cd_curves(s: dict, out_png: Path) -> Path:
-    import json
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pinchbot.utils.io import atomic_write_bytes
-
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    for i, r in enumerate(s["rows"]):
-        for files, style, who in ((r["policy_files"], "-", "policy"), (r["demo_files"], ":", "demonstrator")):
-            rec = json.loads(Path(files[0]).read_text())
-            cd = [rec["initial"]["cd_mm"]] + [st["cd_mm"] for st in rec["steps"]]
-            ax.plot(cd, style, color=f"C{i}", label=f"{who}, {r['goal_cm']:g} cm goal")
-    ax.set(
-        xlabel="actions executed",
-        ylabel="CD to goal [mm]",
-        title="Chamfer distance to the goal over the episode",
-    )
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(out_png, buf.getvalue())
-    return out_png
-
-
 def write_report(out: Path, policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
     """Write ``out/report.md`` (+ figures, ``summary.json``); returns the summary with paths."""
-    from pinchbot.eval.plots import plot_filmstrip
+    from pinchbot.eval.plots import plot_filmstrip, plot_metric_curves
     from pinchbot.sim.render import render_comparison
 
     out = Path(out)
     fig_dir = out / "figures"
     s = summarise(Path(policy_eval), Path(demo_eval), goals_cm)
-    figures = [_cd_curves(s, fig_dir / "cd_over_episode.png")]
-    sections = []
+    curves = {"policy": Path(policy_eval), "demonstrator": Path(demo_eval)}
+    figures, sections = [], []
     for r in s["rows"]:
         npz = Path(r["policy_files"][0]).with_suffix(".npz")
         if not npz.exists():
@@ -150,6 +118,7 @@ def write_report(out: Path, policy_eval: Path, demo_eval: Path, goals_cm) -> dic
         with np.load(npz) as z:
             clouds, goal = z["clouds"], z["goal"]
         g = f"{r['goal_cm']:g}cm"
+        curve_png = plot_metric_curves(curves, fig_dir / f"cd_over_episode_{g}.png", goal_cm=r["goal_cm"])
         cmp_png = render_comparison(
             goal,
             clouds[-1],
@@ -157,9 +126,10 @@ def write_report(out: Path, policy_eval: Path, demo_eval: Path, goals_cm) -> dic
             title=f"{r['goal_cm']:g} cm goal: final after {len(clouds) - 1} actions",
         )
         film_png = plot_filmstrip(npz, fig_dir / f"filmstrip_{g}.png", title=f"policy towards the {g} goal")
-        figures += [cmp_png, film_png]
+        figures += [curve_png, cmp_png, film_png]
         sections.append(
             f"### {r['goal_cm']:g} cm goal\n\n![goal vs final]({cmp_png.relative_to(out)})\n\n"
+            f"![CD and EMD over the episode]({curve_png.relative_to(out)})\n\n"
             f"![filmstrip]({film_png.relative_to(out)})\n"
         )
     md = table_markdown(s)
@@ -175,8 +145,6 @@ def write_report(out: Path, policy_eval: Path, demo_eval: Path, goals_cm) -> dic
             md,
             "",
             verdict(s),
-            "",
-            f"![CD over the episode]({figures[0].relative_to(out)})",
             "",
             *sections,
         ]

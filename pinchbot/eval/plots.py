@@ -7,14 +7,13 @@ than a silhouette. The goal is drawn in grey beneath the state.
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
 from pinchbot.eval.metrics import bowl_axis_xy
 from pinchbot.eval.tables import load_episodes
-from pinchbot.utils.io import atomic_write_bytes
+from pinchbot.utils.io import atomic_save_figure
 
 SLAB_M = 0.006
 
@@ -29,11 +28,7 @@ def _figure(*args, **kwargs):
 
 
 def _save(plt, fig, path) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return Path(path)
+    return atomic_save_figure(fig, path, bbox_inches="tight")
 
 
 def _section(ax, cloud, colour, axis_xy=None, size=2.5, label=None):

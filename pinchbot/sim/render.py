@@ -101,16 +101,7 @@ def render_comparison(
 
 
 def _save(fig, path) -> Path:
-    import matplotlib.pyplot as plt
+    from pinchbot.utils.io import atomic_save_figure
 
-    from pinchbot.utils.io import atomic_write_bytes
-
-    path = Path(path)
-    import io
-
-    buf = io.BytesIO()
     fig.tight_layout()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return atomic_save_figure(fig, path)

@@ -50,6 +50,19 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def atomic_save_figure(fig, path: str | Path, **savefig_kwargs) -> Path:
+    """Write a matplotlib figure as PNG (110 dpi) atomically and close it."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, **savefig_kwargs)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return Path(path)
+
+
 @contextlib.contextmanager
 def atomic_directory(path: str | Path):
     """Yield a temporary directory that replaces ``path`` only when the block succeeds."""
