@@ -115,6 +115,7 @@ class ClayWorld:
         self._demand = np.zeros(int(np.prod(self.shape)), dtype=np.float32)
         self._stamp = 0
         self._top_k = 0
+        self._last_window = None  # index box whose finger coverage is set
         self._mesh = None
         self.height_m = None
         self.torn = False
@@ -280,7 +281,7 @@ class ClayWorld:
         self._top_k = int(filled[-1]) + 1 if len(filled) else 0
 
     def _clear_coverage(self) -> None:
-        w = getattr(self, "_last_window", None)
+        w = self._last_window
         if w is not None:
             (i0, j0, k0), (i1, j1, k1) = w
             self._cov[i0:i1, j0:j1, k0:k1] = 0.0
