@@ -1,10 +1,12 @@
 """Simulator speed: pinches/s, a 30-pinch episode with observations, exact EMD, and the sampling floor.
 
 Run: .venv/bin/python benchmarks/bench_sim.py   (prints figures; the machine is shared, so repeat)
+     .venv/bin/python benchmarks/bench_sim.py --rotation   (also: how rotation-equivariant the clay is)
 """
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -64,5 +66,40 @@ def _resampled_goals():
         yield e, w.sample_surface(2048, seed=123)
 
 
+def rotation_fidelity(angles=(10.0, 134.0, 246.0), dense: int = 200_000) -> None:
+    """A demonstration replayed as is and with its actions rotated by each angle: CD [mm] between the
+    rotated original and the rotated replay after every pinch (dense samples; the floor is printed).
+    Actions whose rotated Rz falls in the wrist's gap are clipped, so those steps are approximate."""
+    from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np
+    from pinchbot.eval.metrics import chamfer_distance
+
+    acts = demonstrate(0.06, 0.10, seed=3, n_points=64).actions.astype(np.float64)
+
+    def replay(actions):
+        w = ClayWorld()
+        w.reset(0.06)
+        out = []
+        for k, a in enumerate(actions):
+            w.pinch(a)
+            out.append(w.sample_surface(dense, seed=1000 + k))
+        return out, w
+
+    original, world = replay(acts)
+    floor = chamfer_distance(world.sample_surface(dense, seed=1), world.sample_surface(dense, seed=2)) * 1000
+    print(f"rotated replay of a {len(acts)}-pinch demonstration ({dense} points; floor {floor:.2f} mm CD):")
+    for angle in angles:
+        rotated, _ = replay(rotate_actions_np(acts, angle))
+        cd = [chamfer_distance(rotate_cloud_np(a, angle), b) * 1000 for a, b in zip(original, rotated)]
+        rz = np.remainder(acts[:, 5] + angle, 360.0)
+        gap = (rz > 207.0) & (rz < 243.0)
+        exact = int(np.argmax(gap)) if gap.any() else len(acts)
+        print(
+            f"  {angle:5.0f} deg: CD per step max {max(cd):.2f} mm (first {exact} pinches, exactly rotated:"
+            f" max {max(cd[:exact], default=float('nan')):.2f} mm), after the last pinch {cd[-1]:.2f} mm"
+        )
+
+
 if __name__ == "__main__":
     main()
+    if "--rotation" in sys.argv[1:]:
+        rotation_fidelity()

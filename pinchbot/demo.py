@@ -4,10 +4,11 @@ Stages (each cached in ``--out``, so an interrupted demo resumes where it stoppe
 
 1. collect 20 demonstrations with the scripted demonstrator (heights 5-8 cm, diameters 7-12 cm);
 2. pre-train a small DP3 PointNet encoder on reconstruction (built-in offline corpus);
-3. train a ``cpu-small`` goal-conditioned diffusion policy (binary termination) from it, with
-   rotation augmentation;
-4. evaluate it closed-loop with collision projection on unseen 8, 10 and 12 cm goals
-   (demonstrator runs with held-out seeds), and the demonstrator itself on the same goals;
+3. train a ``cpu-small`` goal-conditioned diffusion policy (binary termination, polar action
+   frame) from it, with rotation augmentation;
+4. evaluate it closed-loop with collision projection on unseen 8, 10 and 12 cm goals, three
+   episodes each (goals: demonstrator runs with held-out seeds), and the demonstrator itself on
+   the same goals;
 5. print the result table and write ``report.md`` with figures.
 
 It reuses the experiment machinery of ``pinchbot.eval.experiments``: the same cache layout, so
@@ -61,7 +62,7 @@ def demo_budget(quick: bool):
         train_overrides=("train.steps=6000", "train.batch_size=16", "train.checkpoint_every=500"),
         pretrain_steps=300,
         pretrain_overrides=_pretrain_preset(),
-        runs=1,
+        runs=3,  # the paper's protocol: 3 episodes per goal (heights 5.5, 6.5, 7.5 cm)
         goals_cm=DEMO_GOALS_CM,
         max_actions=60,
         workers=2,

@@ -79,6 +79,67 @@ def wrap_rz_deg(rz_deg):
     return reference_rz_window(r)
 
 
+# How a policy network sees an action (``policy.action_frame``); inputs and outputs stay physical.
+ACTION_FRAMES = ("world", "radial", "polar")
+
+
+def polar_angle_deg(x_m, y_m):
+    """Polar angle [deg] in (-180, 180] of the point (x, y) [m] about the stage centre. numpy or torch."""
+    xp = _xp(x_m)
+    return xp.rad2deg(xp.arctan2(y_m - STAGE_CENTER_XY_M[1], x_m - STAGE_CENTER_XY_M[0]))
+
+
+def to_action_frame(a, frame: str):
+    """Physical actions (..., 7|8) -> the network's ``frame`` (a copy; numpy or torch).
+
+    * "world": unchanged (the paper's representation).
+    * "radial": Rz replaced by ``Rz - (phi + 90)`` wrapped into [-180, 180), where ``phi`` is the
+      polar angle of the action's (x, y) about the stage centre. A pinch across a wall around the
+      stage axis with the convex finger inside has Rz = phi + 90 (radial Rz 0) wherever it is on the
+      wall, so this value does not change when the scene rotates about the stage axis.
+    * "polar": as "radial", and (x, y) replaced by (r [m], phi [deg]) about the stage centre: the
+      radius of a pinch on the wall is rotation-invariant too, and an error in phi still lands on the
+      wall (in Cartesian x, y, a small network's error on a multimodal ring of pinches lands inside
+      the bowl).
+    """
+    xp, out = _frame_copy(a, frame)
+    if frame == "world":
+        return out
+    phi = polar_angle_deg(a[..., 0], a[..., 1])
+    out[..., 5] = xp.remainder(a[..., 5] - phi - 90.0 + 180.0, 360.0) - 180.0
+    if frame == "polar":
+        out[..., 0] = xp.hypot(a[..., 0] - STAGE_CENTER_XY_M[0], a[..., 1] - STAGE_CENTER_XY_M[1])
+        out[..., 1] = phi
+    return out
+
+
+def from_action_frame(a, frame: str):
+    """Inverse of :func:`to_action_frame`: physical actions, Rz wrapped into ``RZ_WINDOW_DEG``.
+
+    Any network output maps to an executable pose (a negative polar radius is taken as 0).
+    """
+    xp, out = _frame_copy(a, frame)
+    if frame == "world":
+        return out
+    if frame == "polar":
+        phi = a[..., 1]
+        r = xp.clip(a[..., 0], 0.0, None) if xp is np else a[..., 0].clamp(min=0.0)
+        out[..., 0] = STAGE_CENTER_XY_M[0] + r * xp.cos(xp.deg2rad(phi))
+        out[..., 1] = STAGE_CENTER_XY_M[1] + r * xp.sin(xp.deg2rad(phi))
+    else:
+        phi = polar_angle_deg(a[..., 0], a[..., 1])
+    out[..., 5] = wrap_rz_deg(phi + 90.0 + a[..., 5])
+    return out
+
+
+def _frame_copy(a, frame: str):
+    """(numpy or torch module, a float copy of ``a``), or a ValueError for an unknown frame."""
+    if frame not in ACTION_FRAMES:
+        raise ValueError(f"action frame must be one of {ACTION_FRAMES}, got {frame!r}")
+    xp = _xp(a)
+    return xp, a.clone() if xp is not np else np.array(a, dtype=np.result_type(a, np.float32), copy=True)
+
+
 def reference_rx_step(rx_deg):
     """The reference's one-step Rx convention: if Rx < -45 add 360, else if Rx > 45 subtract 360."""
     xp = _xp(rx_deg)

@@ -12,7 +12,7 @@ from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np  # noq
 from pinchbot.eval.metrics import chamfer_distance  # noqa: E402
 from pinchbot.frames import STAGE_CENTER_XY_M  # noqa: E402
 
-DENSE = 50_000  # points per dense sample; two independent samples of one surface differ by ~0.6 mm CD
+DENSE = 200_000  # points per dense sample; two independent samples of one bowl differ by ~0.45 mm CD
 TOLERANCE_MM = 1.5
 HEIGHT_M = 0.06
 
@@ -80,15 +80,6 @@ def replays():
     return angle, original, rotated
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "simulator property, not the augmentation: the voxel clay's push/flow is not rotation-equivariant "
-        "to 1.5 mm (measured with 50k-point samples: 1.7 mm after the first pinch of the seed-3 "
-        "demonstration rotated by 246 deg, 2.6 mm after 21; 1.8 mm at 1.25 mm cells too; the clay is "
-        "pushed to different heights). Remove this marker once the sim meets it."
-    ),
-)
 def test_rotated_actions_replayed_in_the_simulator_reproduce_the_rotated_states(replays):
     angle, original, rotated = replays
     cd_mm = [chamfer_distance(rotate_cloud_np(a, angle), b) * 1000 for a, b in zip(original, rotated)]

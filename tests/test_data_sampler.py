@@ -96,7 +96,9 @@ def test_previous_action_is_home_at_the_start_and_chunks_repeat_the_last_action(
         assert np.allclose(norm.unnormalize_action(b["action"][i].numpy())[:, :7], want, atol=1e-5)
 
 
-def test_rotation_augmentation_rotates_actions_with_clouds(episodes, norm):
+@pytest.mark.parametrize("action_frame", ["world", "radial", "polar"])
+def test_rotation_augmentation_rotates_actions_with_clouds(episodes, action_frame):
+    norm = Normalizer.fit(episodes, rotation_step_deg=2.0, action_frame=action_frame)
     s = sampler(episodes, norm, conditioning="subgoal", rotation_step_deg=2.0)
     idx = torch.arange(len(s))
     angles = (torch.arange(len(s)) * 37 % 180).float() * 2.0
@@ -224,3 +226,31 @@ def test_normaliser_statistics_survive_state_dict_and_json(norm, tmp_path):
         assert np.array_equal(other.cloud_center, norm.cloud_center) and other.cloud_scale == norm.cloud_scale
     with pytest.raises(ValueError, match="7 entries"):
         Normalizer(np.zeros(6), np.ones(6))
+
+
+@pytest.mark.parametrize("frame", ["radial", "polar"])
+def test_radial_and_polar_action_frames_are_rotation_invariant_and_round_trip(episodes, frame):
+    norm = Normalizer.fit(episodes, rotation_step_deg=2.0, action_frame=frame)
+    world = Normalizer.fit(episodes, rotation_step_deg=2.0)
+    invariant = [0, 2, 3, 4, 5, 6] if frame == "polar" else [2, 3, 4, 5, 6]
+    a = np.concatenate([ep.actions for ep in episodes]).astype(np.float64)
+    for angle in (34.0, 178.0, 300.0):
+        rot = rotate_actions_np(a, angle)
+        # Where the window wrap did not clip Rz (the gap), the network sees the same Rz (and radius).
+        unclipped = np.abs(np.remainder(rot[:, 5] - a[:, 5] - angle + 180.0, 360.0) - 180.0) < 1e-6
+        assert unclipped.sum() > len(a) // 2
+        n_rot, n_a = norm.normalize_action(rot)[unclipped], norm.normalize_action(a)[unclipped]
+        assert np.allclose(n_rot[:, invariant], n_a[:, invariant], atol=1e-6)
+        assert not np.allclose(
+            world.normalize_action(rot)[unclipped, 5], world.normalize_action(a)[unclipped, 5]
+        )
+        assert np.allclose(norm.unnormalize_action(norm.normalize_action(rot)), rot, atol=1e-9)
+        t = torch.tensor(rot, dtype=torch.float32)
+        assert torch.allclose(norm.unnormalize_action(norm.normalize_action(t)), t, atol=1e-4)
+    # Any network output decodes to an executable Rz.
+    out = norm.unnormalize_action(np.random.default_rng(0).uniform(-1.5, 1.5, (500, 7)))
+    assert np.all((out[:, 5] >= RZ_WINDOW_DEG[0]) & (out[:, 5] <= RZ_WINDOW_DEG[1]))
+    for other in (Normalizer.from_json(norm.to_json()), Normalizer.from_state_dict(norm.state_dict())):
+        assert other.action_frame == frame and np.array_equal(other.action_min, norm.action_min)
+    with pytest.raises(ValueError, match="action frame"):
+        Normalizer(np.zeros(7), np.ones(7), action_frame="cylindrical")

@@ -18,6 +18,7 @@ def test_paper_preset_has_the_reference_sizes():
     assert (cfg.train.batch_size, cfg.train.epochs, cfg.train.ema_power) == (8, 1500, 0.75)
     # the reference's epoch: one sample per (demonstration, rotation copy): 20 x 180 = 3600
     assert cfg.train.total_steps(3600) == 1500 * 3600 // 8
+    assert cfg.policy.action_frame == "world"  # the paper's action representation
 
 
 def test_cpu_small_preset_uses_the_small_networks_and_fast_inference():
@@ -25,6 +26,7 @@ def test_cpu_small_preset_uses_the_small_networks_and_fast_inference():
     assert cfg.policy.encoder.name == "pointnet" and cfg.policy.encoder.preset == "small"
     assert cfg.policy.down_dims == (32, 64, 128) and cfg.sampler.n_points <= 1024
     assert cfg.policy.inference_scheduler == "ddim" and cfg.policy.num_inference_steps == 10
+    assert cfg.policy.action_frame == "polar"
 
 
 def test_variants_are_config_values():
@@ -60,6 +62,7 @@ BAD = [
     ("policy.inference_scheduler=euler", "policy.inference_scheduler"),
     ("policy.num_inference_steps=500", "policy.num_inference_steps"),
     ("policy.n_action_steps=17", "policy.n_action_steps"),
+    ("policy.action_frame=cylindrical", "policy.action_frame"),
     ("sampler.horizon=10", "sampler.horizon"),
     ("policy.down_dims=[30,60]", "policy.down_dims"),
     ("policy.subgoal_discount=1.5", "policy.subgoal_discount"),

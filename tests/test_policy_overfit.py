@@ -3,6 +3,10 @@
 The demonstrations come from the scripted demonstrator with its hand noise switched off (noise-free
 pinches: the chunks are the demonstrator's plan, not memorised jitter), two different goals, no
 rotation augmentation. Errors are in normalised action units (each dimension in [-1, 1]).
+The policies see actions in the radial frame (``pinchbot.frames.to_action_frame``), where these
+chunks are continuous: in the world frame a ring of pinches crosses the Rz window's edge (e.g. -87 ->
+207 deg in one step) and in the polar frame the polar angle's +-180 deg seam, jumps in the target
+that a small diffusion model smooths over (normalised errors of 0.2-0.6 at those states).
 
 These are the suite's longest tests (about 1, 0.5 and 3.5 minutes on a busy 2-core CPU).
 """
@@ -20,6 +24,7 @@ N_POINTS = 96
 BASE = [
     f"sampler.n_points={N_POINTS}",
     "sampler.rotation_step_deg=0",
+    "policy.action_frame=radial",
     "policy.encoder.preset=small",
     "policy.unet_preset=small",
     "policy.embed_dim=64",

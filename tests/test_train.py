@@ -89,6 +89,9 @@ SWITCHES = [
 def test_every_variant_trains_saves_reloads_and_predicts_the_same_with_the_same_seed(
     tmp_path, episodes, pretrained_dirs, guidance, conditioning, objective, encoder, pretrained, freeze
 ):
+    action_frame = ("world", "radial", "polar")[
+        SWITCHES.index((guidance, conditioning, objective, encoder, pretrained, freeze)) % 3
+    ]
     overrides = [
         f"sampler.guidance={guidance}",
         f"sampler.conditioning={conditioning}",
@@ -97,6 +100,7 @@ def test_every_variant_trains_saves_reloads_and_predicts_the_same_with_the_same_
         f"policy.freeze_encoder={str(freeze).lower()}",
         "train.steps=2",
         "train.checkpoint_every=2",
+        f"policy.action_frame={action_frame}",
     ]
     if pretrained:
         overrides.append(f"policy.pretrained={pretrained_dirs[encoder]}")
@@ -105,6 +109,7 @@ def test_every_variant_trains_saves_reloads_and_predicts_the_same_with_the_same_
         assert (run / name).exists(), name
     obs = _obs(episodes[1], subgoals=conditioning == "subgoal")
     policy = load_policy(run, seed=7)
+    assert policy.normalizer.action_frame == action_frame
     action = policy.select_action(obs)
     assert action.shape == (8,) and np.all(np.isfinite(action))
     np.testing.assert_array_equal(action, load_policy(run, seed=7).select_action(obs))

@@ -1,7 +1,10 @@
 # PinchBot for a 2-core CPU: small DP3 PointNet + small U-Net (32, 64, 128), 512 points,
 # DDIM with 10 steps at inference (fast replanning). Trains to a usable policy on ~20 demonstrations
 # in minutes (`pinchbot demo` uses it). Differences from `paper`, and why: a higher learning rate
-# (5e-4) and short warm-up (200 steps) because the run is ~100x shorter; batch 16 keeps a step cheap on 2 cores.
+# (5e-4) and short warm-up (200 steps) because the run is ~100x shorter; batch 16 keeps a step cheap on 2 cores;
+# and the polar action frame (x, y, Rz seen as radius, polar angle and Rz relative to the radial pinch:
+# rotation-invariant under the augmentation). With the paper's world frame a policy this small, trained
+# this briefly, pinches inside the bowl and misaligns its fingers with the wall (pinchbot/frames.py).
 sampler:
   horizon: 16
   subgoal_step: 8
@@ -22,6 +25,7 @@ policy:
   subgoal_weighting: true
   subgoal_discount: 0.9
   n_action_steps: 4
+  action_frame: polar       # world (the paper's) | radial | polar
   num_train_timesteps: 100
   beta_schedule: squaredcos_cap_v2
   inference_scheduler: ddim

@@ -24,6 +24,7 @@ policy:
   subgoal_weighting: true
   subgoal_discount: 0.9
   n_action_steps: 4
+  action_frame: world       # world (the paper's) | radial | polar
   num_train_timesteps: 100
   beta_schedule: squaredcos_cap_v2
   inference_scheduler: ddpm

@@ -5,6 +5,13 @@ the data; gamma (column 7 of an 8-D action) is already in [-1, 1] and passes thr
 A dimension with zero range maps to 0 at its value (offset by the mid-point, scale 1).
 Clouds: ``(p - REFERENCE_CLOUD_CENTER_M) * REFERENCE_CLOUD_SCALE`` (x10), as in the reference.
 
+Action frame (``action_frame``, see ``frames.to_action_frame``): "world" (the paper's, the
+reference's) normalises the physical action; "radial" and "polar" first express Rz (and for "polar"
+also x, y) relative to the pinch's polar angle about the stage centre, so that a pinch across the
+wall looks the same wherever on the wall it is, and map back after un-normalising. Under rotation
+augmentation the network then no longer has to learn Rz as a saw-tooth of the pinch's polar angle
+(with a jump at the window's edge). ``action_min``/``action_max`` are ranges in the action frame.
+
 The previous action is conditioning (Diffusion Policy's ``agent_pos``), normalised with its own
 range: the action range widened to hold the home pose, which lies far outside the demonstrated
 ``d`` and ``z`` (4 cm versus 0.8-1.6 cm in d). Normalised with the action range the home pose
@@ -18,7 +25,15 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from pinchbot.frames import HOME_ACTION, PHYSICAL_ACTION_DIM, REFERENCE_CLOUD_CENTER_M, REFERENCE_CLOUD_SCALE
+from pinchbot.frames import (
+    ACTION_FRAMES,
+    HOME_ACTION,
+    PHYSICAL_ACTION_DIM,
+    REFERENCE_CLOUD_CENTER_M,
+    REFERENCE_CLOUD_SCALE,
+    from_action_frame,
+    to_action_frame,
+)
 
 _ZERO_RANGE = 1e-9
 
@@ -41,7 +56,8 @@ def _affine_stats(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 class Normalizer:
-    """``Normalizer(action_min, action_max)`` (7,) each [m, deg]; or ``Normalizer.fit(episodes)``."""
+    """``Normalizer(action_min, action_max, action_frame=...)``: (7,) each, ranges in the action frame
+    (``frames.to_action_frame``; [m, deg] physical for "world"); or ``Normalizer.fit(episodes)``."""
 
     def __init__(
         self,
@@ -49,7 +65,10 @@ class Normalizer:
         action_max,
         cloud_center=REFERENCE_CLOUD_CENTER_M,
         cloud_scale: float = REFERENCE_CLOUD_SCALE,
+        action_frame: str = "world",
     ):
+        to_action_frame(np.zeros(PHYSICAL_ACTION_DIM), action_frame)  # rejects an unknown frame by name
+        self.action_frame = action_frame
         self.action_min = np.asarray(action_min, dtype=np.float64).reshape(-1)
         self.action_max = np.asarray(action_max, dtype=np.float64).reshape(-1)
         if self.action_min.shape != (PHYSICAL_ACTION_DIM,) or self.action_max.shape != (PHYSICAL_ACTION_DIM,):
@@ -69,27 +88,24 @@ class Normalizer:
         if not self.cloud_scale > 0:
             raise ValueError(f"Normalizer: cloud_scale must be > 0, got {cloud_scale}")
         self._stats = {"action": _affine_stats(self.action_min, self.action_max)}
-        home = HOME_ACTION[:PHYSICAL_ACTION_DIM].astype(np.float64)
+        home = to_action_frame(HOME_ACTION[:PHYSICAL_ACTION_DIM].astype(np.float64), action_frame)
         self._stats["prev"] = _affine_stats(
             np.minimum(self.action_min, home), np.maximum(self.action_max, home)
         )
 
     # ----------------------------------------------------------------------------- fitting
     @classmethod
-    def fit(cls, episodes: Iterable, rotation_step_deg: float = 0.0) -> Normalizer:
-        """Min/max over all actions of ``episodes``; with ``rotation_step_deg`` > 0 over every rotated
-        copy the sampler can draw (x, y and Rz change under rotation, so fit with the sampler's step)."""
+    def fit(
+        cls, episodes: Iterable, rotation_step_deg: float = 0.0, action_frame: str = "world"
+    ) -> Normalizer:
+        """Min/max over all actions of ``episodes`` in ``action_frame``; with ``rotation_step_deg`` > 0
+        over every rotated copy the sampler can draw (x, y and Rz change under rotation, so fit with
+        the sampler's step)."""
         actions = np.concatenate([np.asarray(ep.actions, dtype=np.float64) for ep in episodes], axis=0)
         if len(actions) == 0:
             raise ValueError("Normalizer.fit: no actions to fit")
-        lo, hi = actions.min(axis=0), actions.max(axis=0)
-        if rotation_step_deg > 0:
-            from pinchbot.data.augmentation import rotate_actions_np, rotation_angles_deg
-
-            for angle in rotation_angles_deg(rotation_step_deg):
-                rot = rotate_actions_np(actions, angle)
-                lo, hi = np.minimum(lo, rot.min(axis=0)), np.maximum(hi, rot.max(axis=0))
-        return cls(lo, hi)
+        lo, hi = augmented_range(actions, rotation_step_deg, action_frame)
+        return cls(lo, hi, action_frame=action_frame)
 
     # ----------------------------------------------------------------------------- actions
     def normalize_action(self, a):
@@ -114,7 +130,10 @@ class Normalizer:
             )
         off, half = self._stats_like(a, which)
         phys = a[..., :PHYSICAL_ACTION_DIM]
-        out = (phys - off) / half if forward else phys * half + off
+        if forward:
+            out = (to_action_frame(phys, self.action_frame) - off) / half
+        else:
+            out = from_action_frame(phys * half + off, self.action_frame)
         if a.shape[-1] == PHYSICAL_ACTION_DIM:
             return out
         if type(a).__module__.startswith("torch"):
@@ -144,10 +163,14 @@ class Normalizer:
 
     # ----------------------------------------------------------------------------- persistence
     def state_dict(self) -> dict:
-        """float64 tensors: action_min (7,), action_max (7,), cloud_center (3,), cloud_scale (1,)."""
+        """float64 tensors: action_min (7,), action_max (7,), cloud_center (3,), cloud_scale (1,),
+        action_frame (1,) (the index of the action frame in ``frames.ACTION_FRAMES``)."""
         import torch
 
         return {
+            "action_frame": torch.tensor(
+                [float(ACTION_FRAMES.index(self.action_frame))], dtype=torch.float64
+            ),
             "action_min": torch.tensor(self.action_min, dtype=torch.float64),
             "action_max": torch.tensor(self.action_max, dtype=torch.float64),
             "cloud_center": torch.tensor(self.cloud_center, dtype=torch.float64),
@@ -168,6 +191,9 @@ class Normalizer:
             arr(d["action_max"]),
             arr(d["cloud_center"]),
             float(arr(d["cloud_scale"]).reshape(-1)[0]),
+            action_frame=ACTION_FRAMES[int(arr(d["action_frame"]).reshape(-1)[0])]
+            if "action_frame" in d
+            else "world",
         )
 
     def to_json(self) -> str:
@@ -177,14 +203,36 @@ class Normalizer:
                 "action_max": self.action_max.tolist(),
                 "cloud_center": self.cloud_center.tolist(),
                 "cloud_scale": self.cloud_scale,
+                "action_frame": self.action_frame,
             }
         )
 
     @classmethod
     def from_json(cls, text: str) -> Normalizer:
         d = json.loads(text)
-        return cls(d["action_min"], d["action_max"], d["cloud_center"], d["cloud_scale"])
+        return cls(
+            d["action_min"],
+            d["action_max"],
+            d["cloud_center"],
+            d["cloud_scale"],
+            d.get("action_frame", "world"),
+        )
 
     def __repr__(self) -> str:
         lo, hi = self.action_min.round(4).tolist(), self.action_max.round(4).tolist()
-        return f"Normalizer(action_min={lo}, action_max={hi})"
+        return f"Normalizer(action_min={lo}, action_max={hi}, action_frame={self.action_frame!r})"
+
+
+def augmented_range(
+    actions: np.ndarray, rotation_step_deg: float, action_frame: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-dimension (min, max) of ``actions`` (n, 7) [m, deg] and all their rotated copies, in the
+    action frame."""
+    from pinchbot.data.augmentation import rotate_actions_np, rotation_angles_deg
+
+    actions = np.asarray(actions, dtype=np.float64)
+    lo, hi = np.full(PHYSICAL_ACTION_DIM, np.inf), np.full(PHYSICAL_ACTION_DIM, -np.inf)
+    for angle in rotation_angles_deg(rotation_step_deg):
+        rot = to_action_frame(rotate_actions_np(actions, angle) if angle else actions, action_frame)
+        lo, hi = np.minimum(lo, rot.min(axis=0)), np.maximum(hi, rot.max(axis=0))
+    return lo, hi

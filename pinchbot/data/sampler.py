@@ -135,19 +135,17 @@ class TrainingSampler:
         self._j = torch.arange(1, self.cfg.n_subgoals + 1, device=self.device) * self.cfg.subgoal_step
 
     def _check_augmented_range(self, actions: np.ndarray) -> None:
-        from pinchbot.data.augmentation import rotate_actions_np, rotation_angles_deg
+        from pinchbot.data.normalizer import augmented_range
 
-        lo, hi = actions.min(axis=0), actions.max(axis=0)
-        for angle in rotation_angles_deg(self.cfg.rotation_step_deg):
-            rot = rotate_actions_np(actions.astype(np.float64), angle)
-            lo, hi = np.minimum(lo, rot.min(axis=0)), np.maximum(hi, rot.max(axis=0))
         n = self.normalizer
+        lo, hi = augmented_range(actions, self.cfg.rotation_step_deg, n.action_frame)
         tol = 1e-4 * np.maximum(n.action_max - n.action_min, 1e-6)
         bad = np.nonzero((lo < n.action_min - tol) | (hi > n.action_max + tol))[0]
         if len(bad):
             warnings.warn(
                 f"TrainingSampler: augmented actions leave the normaliser's range in dims {bad.tolist()}; "
-                f"fit it with Normalizer.fit(episodes, rotation_step_deg={self.cfg.rotation_step_deg})",
+                f"fit it with Normalizer.fit(episodes, rotation_step_deg={self.cfg.rotation_step_deg}, "
+                f"action_frame={n.action_frame!r})",
                 stacklevel=3,
             )
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pinchbot.config import check
+from pinchbot.frames import ACTION_FRAMES
 from pinchbot.models.encoders import EncoderConfig
 from pinchbot.models.unet import UNET_PRESETS
 
@@ -38,6 +39,10 @@ class PolicyConfig:
         state, then the sub-goals) by ``subgoal_discount ** i`` as the reference does.
     subgoal_discount: that factor (reference 0.9), in (0, 1].
     n_action_steps: actions handed out from each predicted chunk before replanning (paper 4).
+    action_frame: how the network sees an action (``pinchbot.frames.to_action_frame``): "world" (the
+        paper's), "radial" (Rz relative to the pinch's polar angle about the stage centre) or "polar"
+        (also x, y as radius and polar angle). The policy's inputs and outputs are physical
+        world-frame actions either way.
     num_train_timesteps: DDPM training steps (paper 100).
     beta_schedule: DDPM noise schedule (paper "squaredcos_cap_v2").
     inference_scheduler: "ddpm" (the full chain) or "ddim" (deterministic, fewer steps).
@@ -58,6 +63,7 @@ class PolicyConfig:
     subgoal_weighting: bool = True
     subgoal_discount: float = 0.9
     n_action_steps: int = 4
+    action_frame: str = "world"
     num_train_timesteps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
     inference_scheduler: str = "ddpm"
@@ -127,6 +133,10 @@ class PolicyConfig:
         check(
             _positive_int(self.n_action_steps),
             f"policy.n_action_steps must be a positive integer, got {self.n_action_steps!r}",
+        )
+        check(
+            self.action_frame in ACTION_FRAMES,
+            f"policy.action_frame must be one of {ACTION_FRAMES}, got {self.action_frame!r}",
         )
         check(
             _positive_int(self.num_train_timesteps),

@@ -213,7 +213,9 @@ def train_policy(
     normalizer = (
         Normalizer.from_json((out / rd.NORMALIZER).read_text())
         if (out / rd.NORMALIZER).exists()
-        else Normalizer.fit(episodes, rotation_step_deg=cfg.sampler.rotation_step_deg)
+        else Normalizer.fit(
+            episodes, rotation_step_deg=cfg.sampler.rotation_step_deg, action_frame=cfg.policy.action_frame
+        )
     )
     sampler = TrainingSampler(episodes, normalizer, cfg.sampler, device=device, seed=tc.seed)
     samples_per_epoch = len(episodes) * sampler.n_rotations

@@ -66,7 +66,7 @@ class DemonstratorConfig:
     tilt_gain: float = 0.6
     tilt_reach_m: float = 0.09
     finish_gain: float = 1.0
-    wide_push_m: float = 0.0025
+    wide_push_m: float = 0.0035
     open_reach_m: float = 0.012
     flare_push_m: float = 0.002
     bias_gain: float = 1.0

@@ -112,6 +112,7 @@ class ClayWorld:
         self._swept = np.zeros(self.shape, dtype=np.bool_)
         self._visited = np.zeros(int(np.prod(self.shape)), dtype=np.int32)
         self._dist = np.zeros(int(np.prod(self.shape)), dtype=np.int32)
+        self._source = np.zeros(int(np.prod(self.shape)), dtype=np.int64)
         self._demand = np.zeros(int(np.prod(self.shape)), dtype=np.float32)
         self._stamp = 0
         self._top_k = 0
@@ -266,6 +267,7 @@ class ClayWorld:
             self._swept,
             self._visited,
             self._dist,
+            self._source,
             self._demand,
             self._stamp,
             lo,

@@ -37,7 +37,9 @@ def load_weights(path: str | Path) -> tuple[dict, dict]:
     header_len = int.from_bytes(head[:8], "little") if len(head) == 9 else -1
     is_safetensors = head[8:9] == b"{" and 0 < header_len < path.stat().st_size
     if not is_safetensors and (head[:2] == b"PK" or head[:1] == b"\x80"):
-        raise ValueError(f"{path}: this is a pickled (torch.save) checkpoint; PinchBot only loads safetensors")
+        raise ValueError(
+            f"{path}: this is a pickled (torch.save) checkpoint; PinchBot only loads safetensors"
+        )
     try:
         tensors = {}
         with safe_open(str(path), framework="pt", device="cpu") as f:

@@ -1,0 +1,34 @@
+"""``pinchbot demo --quick`` end to end, and an interrupted demo resumes instead of starting over."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from pinchbot.demo import run_demo
+
+
+def _mtimes(root):
+    return {str(p.relative_to(root)): p.stat().st_mtime_ns for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_quick_demo_runs_every_stage_and_a_rerun_reuses_what_was_finished(tmp_path):
+    out = tmp_path / "demo"
+    first = run_demo(out, quick=True)
+    assert (out / "report.md").exists() and first["figures"]
+    assert all(Path(p).exists() for p in first["figures"])
+    table = first["table_markdown"]
+    assert table.count("\n") >= 2 and "policy CD" in table
+    assert json.loads((out / "summary.json").read_text())["episodes"] == first["episodes"]
+
+    # Interrupted during the evaluation: the evaluations and the report are gone, the rest was finished.
+    kept = {d: _mtimes(out / d) for d in ("data", "pretrain", "runs", "goals")}
+    shutil.rmtree(out / "evals")
+    (out / "report.md").unlink()
+    second = run_demo(out, quick=True)
+    for d, before in kept.items():
+        assert _mtimes(out / d) == before, f"{d}/ was redone"
+    # Same seeds, same episodes: the re-evaluated table is the one of the first run.
+    assert second["table_markdown"] == table
+    assert (out / "report.md").exists()
