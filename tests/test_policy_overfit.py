@@ -8,7 +8,7 @@ chunks are continuous: in the world frame a ring of pinches crosses the Rz windo
 207 deg in one step) and in the polar frame the polar angle's +-180 deg seam, jumps in the target
 that a small diffusion model smooths over (normalised errors of 0.2-0.6 at those states).
 
-These are the suite's longest tests (about 1, 0.5 and 3.5 minutes on a busy 2-core CPU).
+These are the suite's longest tests (about 1, 0.5 and 4.5 minutes on a busy 2-core CPU).
 """
 
 import numpy as np
@@ -80,7 +80,9 @@ def test_regression_policy_overfits_two_demonstrations_and_emits_binary_gamma(tm
         "policy.objective=regression",
         "train.steps=1500",
         "train.batch_size=16",
-        "train.lr=0.002",
+        # 2e-3 can collapse this tiny encoder (constant cloud embeddings: the chunks are then read off
+        # the previous action alone, and both demonstrations' first states get the same chunk).
+        "train.lr=0.001",
         "train.checkpoint_every=500",
     )
     errors = _chunk_errors(cfg, policy, demos, states=3)
@@ -115,7 +117,7 @@ def test_small_diffusion_policy_overfits_two_demonstrations(tmp_path, demos):
         tmp_path,
         demos,
         "policy.objective=diffusion",
-        "train.steps=3000",
+        "train.steps=4000",
         "train.batch_size=32",
         "train.lr=0.001",
         "train.checkpoint_every=1000",
