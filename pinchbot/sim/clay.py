@@ -251,11 +251,12 @@ def _flow_to_free_space(occ, cov, swept, visited, dist, source, stamp, lo, hi, s
     weighted Euclidean length of its displacement from the seed its path started at (``source``),
     not the sum of the steps' costs (a stencil metric is up to 8 % off between the stencil's
     directions). The clay then fills the ball ``distance < r`` with a one-cell linear ramp at its
-    edge (cells with room get ``room * clamp(0.5 + (r - distance) / RAMP, 0, 1)``), ``r`` chosen so
-    that exactly ``pool`` is placed. Filling whole cells nearest-first instead leaves a staircase
-    whose steps sit wherever the grid's cells are, so the deposit (and the bowl) would depend on
-    how the pinch is oriented to the grid; the ramp puts the clay's surface (occupancy 0.5) at
-    distance ``r`` to within a fraction of a cell, in any orientation.
+    edge (cells with room get ``room * clamp(0.5 + (r - distance) / ramp, 0, 1)``, ramp = one
+    sideways cell), ``r`` chosen so that exactly ``pool`` is placed. Filling whole cells
+    nearest-first instead leaves a staircase whose steps sit wherever the grid's cells are, so the
+    deposit (and the bowl) would depend on how the pinch is oriented to the grid; the ramp puts the
+    clay's surface (occupancy 0.5) at distance ``r`` to within a fraction of a cell, in any
+    orientation.
     """
     nx, ny, nz = occ.shape
     heap = [(0, seeds[0])]
