@@ -19,8 +19,8 @@ A finger moves in sub-steps of at most half a cell. After each sub-step:
 
 Steps 2 and 3 avoid every choice that follows the grid's axes (whole-cell targets, stencil
 distances, whole-cell fills): the world is then close to rotation-equivariant, which the rotation
-augmentation relies on (a demonstration's rotated actions reproduce its rotated states to about
-1.3 mm CD; ``tests/test_data_augmentation_sim.py``).
+augmentation relies on (a demonstration's rotated actions reproduce its rotated states to 1.3-1.5 mm
+CD; ``tests/test_data_augmentation_sim.py``, ``benchmarks/bench_sim.py --rotation``).
 
 Volume is conserved exactly (up to float rounding) except where a wall tears (see
 ``pinchbot.sim.world``). Everything works in a window around the gripper, so a pinch costs a few
