@@ -72,6 +72,7 @@ def rotation_fidelity(angles=(10.0, 134.0, 246.0), dense: int = 200_000) -> None
     Actions whose rotated Rz falls in the wrist's gap are clipped, so those steps are approximate."""
     from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np
     from pinchbot.eval.metrics import chamfer_distance
+    from pinchbot.frames import in_rz_gap
 
     acts = demonstrate(0.06, 0.10, seed=3, n_points=64).actions.astype(np.float64)
 
@@ -90,8 +91,7 @@ def rotation_fidelity(angles=(10.0, 134.0, 246.0), dense: int = 200_000) -> None
     for angle in angles:
         rotated, _ = replay(rotate_actions_np(acts, angle))
         cd = [chamfer_distance(rotate_cloud_np(a, angle), b) * 1000 for a, b in zip(original, rotated)]
-        rz = np.remainder(acts[:, 5] + angle, 360.0)
-        gap = (rz > 207.0) & (rz < 243.0)
+        gap = in_rz_gap(acts[:, 5] + angle)
         exact = int(np.argmax(gap)) if gap.any() else len(acts)
         print(
             f"  {angle:5.0f} deg: CD per step max {max(cd):.2f} mm (first {exact} pinches, exactly rotated:"

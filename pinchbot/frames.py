@@ -140,6 +140,13 @@ def _frame_copy(a, frame: str):
     return xp, a.clone() if xp is not np else np.array(a, dtype=np.result_type(a, np.float32), copy=True)
 
 
+def in_rz_gap(rz_deg):
+    """Whether Rz [deg] (any value) falls in the wrist's unreachable gap between the window's edges,
+    (207, 243) deg modulo 360, where ``wrap_rz_deg`` has to clip. numpy."""
+    r = np.remainder(np.asarray(rz_deg, dtype=np.float64), 360.0)
+    return (r > RZ_WINDOW_DEG[1]) & (r < RZ_WINDOW_DEG[0] + 360.0)
+
+
 def reference_rx_step(rx_deg):
     """The reference's one-step Rx convention: if Rx < -45 add 360, else if Rx > 45 subtract 360."""
     xp = _xp(rx_deg)

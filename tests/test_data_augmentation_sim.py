@@ -10,7 +10,7 @@ world_mod = pytest.importorskip("pinchbot.sim.world")
 
 from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np  # noqa: E402
 from pinchbot.eval.metrics import chamfer_distance  # noqa: E402
-from pinchbot.frames import STAGE_CENTER_XY_M  # noqa: E402
+from pinchbot.frames import STAGE_CENTER_XY_M, in_rz_gap  # noqa: E402
 
 DENSE = 200_000  # points per dense sample; two independent samples of one bowl differ by ~0.45 mm CD
 TOLERANCE_MM = 1.5
@@ -49,9 +49,8 @@ def executable_prefix(actions: np.ndarray) -> tuple[float, int]:
     for angle in np.arange(2.0, 360.0, 2.0):
         if not 10.0 <= angle % 90.0 <= 80.0:
             continue
-        rz = np.remainder(actions[:, 5] + angle, 360.0)
         clipped = [bool(world_mod.clip_to_workspace(a)[1]) for a in rotate_actions_np(actions, angle)]
-        bad = ((rz > 207.0) & (rz < 243.0)) | np.array(clipped)
+        bad = in_rz_gap(actions[:, 5] + angle) | np.array(clipped)
         n = int(np.argmax(bad)) if bad.any() else len(actions)
         scored.append((-n, abs(angle - 180.0), float(angle)))
     n, _, angle = min(scored)

@@ -67,7 +67,8 @@ class Normalizer:
         cloud_scale: float = REFERENCE_CLOUD_SCALE,
         action_frame: str = "world",
     ):
-        to_action_frame(np.zeros(PHYSICAL_ACTION_DIM), action_frame)  # rejects an unknown frame by name
+        if action_frame not in ACTION_FRAMES:
+            raise ValueError(f"Normalizer: action frame must be one of {ACTION_FRAMES}, got {action_frame!r}")
         self.action_frame = action_frame
         self.action_min = np.asarray(action_min, dtype=np.float64).reshape(-1)
         self.action_max = np.asarray(action_max, dtype=np.float64).reshape(-1)
