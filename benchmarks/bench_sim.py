@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from pinchbot.eval.metrics import chamfer_mm, emd_mm
+from pinchbot.metrics import chamfer_mm, emd_mm
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.sim.world import ClayWorld
 
@@ -71,8 +71,8 @@ def rotation_fidelity(angles=(10.0, 134.0, 246.0), dense: int = 200_000) -> None
     rotated original and the rotated replay after every pinch (dense samples; the floor is printed).
     Actions whose rotated Rz falls in the wrist's gap are clipped, so those steps are approximate."""
     from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np
-    from pinchbot.eval.metrics import chamfer_distance
     from pinchbot.frames import in_rz_gap
+    from pinchbot.metrics import chamfer_distance
 
     acts = demonstrate(0.06, 0.10, seed=3, n_points=64).actions.astype(np.float64)
 

@@ -6,7 +6,7 @@ import pytest
 from pinchbot.config import ConfigError
 from pinchbot.control.projection import ProjectionConfig, pinch_point_xy, project_action
 from pinchbot.control.subgoals import SubgoalSchedule, subgoal_indices
-from pinchbot.eval.metrics import bowl_axis_xy, bowl_radius
+from pinchbot.metrics import bowl_axis_xy, bowl_radius
 
 
 def ring_cloud(radius_m=0.04, centre=(0.63, -0.005), n=2048, seed=0):

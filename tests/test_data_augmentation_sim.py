@@ -9,8 +9,8 @@ import pytest
 world_mod = pytest.importorskip("pinchbot.sim.world")
 
 from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np  # noqa: E402
-from pinchbot.eval.metrics import chamfer_distance  # noqa: E402
 from pinchbot.frames import STAGE_CENTER_XY_M, in_rz_gap  # noqa: E402
+from pinchbot.metrics import chamfer_distance  # noqa: E402
 
 DENSE = 200_000  # points per dense sample; two independent samples of one bowl differ by ~0.45 mm CD
 TOLERANCE_MM = 1.5

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
+from pinchbot import metrics
 from pinchbot.config import ConfigError, from_dict, to_dict
-from pinchbot.eval import metrics
 from pinchbot.models.chamfer import chamfer_distance_batched
 from pinchbot.models.encoders import (
     EncoderConfig,

@@ -7,7 +7,7 @@ import ot
 import pytest
 from scipy.spatial.distance import cdist
 
-from pinchbot.eval import metrics
+from pinchbot import metrics
 from pinchbot.frames import RZ_WINDOW_DEG, reference_rz_window, wrap_rz_deg
 
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np
-from pinchbot.eval.metrics import chamfer_mm
 from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
+from pinchbot.metrics import chamfer_mm
 from pinchbot.sim import clay
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.sim.gripper import ToolPose

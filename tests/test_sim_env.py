@@ -9,8 +9,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import pinchbot  # noqa: F401  (registers PinchPot-v0)
-from pinchbot.eval.metrics import bowl_diameter
 from pinchbot.frames import HOME_ACTION
+from pinchbot.metrics import bowl_diameter
 from pinchbot.sim.demonstrator import demonstrate
 
 

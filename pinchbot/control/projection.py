@@ -2,7 +2,7 @@
 
 Before an action is executed, a circle is fitted to the CURRENT cloud: the circle about the bowl's
 vertical axis that contains ``fraction`` (95 %) of the xy-projected points, i.e. the bowl-diameter
-measure of :mod:`pinchbot.eval.metrics` (same axis, same quantile), so the projection and the
+measure of :mod:`pinchbot.metrics` (same axis, same quantile), so the projection and the
 reported diameter never disagree. An action whose pinch point lies strictly inside
 ``radius - margin_m`` would drive the fingers into the bowl's interior (onto the wall that is
 already there, or into the floor); it is moved radially outwards (x, y only) until its pinch point
@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pinchbot.config import check
-from pinchbot.eval.metrics import DIAMETER_FRACTION, bowl_axis_xy, bowl_radius
 from pinchbot.frames import tool_rotation
+from pinchbot.metrics import DIAMETER_FRACTION, bowl_axis_xy, bowl_radius
 
 REFERENCES = ("rim", "tcp")
 RIM_QUANTILE = 0.98

@@ -23,8 +23,8 @@ import numpy as np
 from pinchbot.config import check
 from pinchbot.control.projection import ProjectionConfig, project_action
 from pinchbot.control.subgoals import SubgoalSchedule
-from pinchbot.eval.metrics import bowl_diameter_mm, chamfer_mm, compare_clouds, emd_mm
 from pinchbot.frames import ACTION_DIM
+from pinchbot.metrics import bowl_diameter_mm, chamfer_mm, compare_clouds, emd_mm
 
 STOP_GAMMA, STOP_CAP, STOP_ENV = "gamma", "cap", "env"
 
@@ -82,7 +82,7 @@ class RolloutResult:
     """A finished episode.
 
     steps: one :class:`StepRecord` per executed action (``n_actions = len(steps)``).
-    initial / final: :func:`pinchbot.eval.metrics.compare_clouds` of the first / last cloud vs the goal
+    initial / final: :func:`pinchbot.metrics.compare_clouds` of the first / last cloud vs the goal
         (mm; the final one always with EMD).
     stop_reason: "gamma", "cap" or "env".
     clouds: (n_actions + 1, N, 3) float32 [m] observed clouds, or None without ``keep_clouds``.

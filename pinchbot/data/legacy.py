@@ -133,7 +133,7 @@ def read_legacy_trajectory(
         height, diameter = float(meta["initial_height_m"]), float(meta["goal_diameter_m"])
         seed, source = int(meta.get("seed", -1)), str(meta.get("source", source))
     else:
-        from pinchbot.eval.metrics import bowl_diameter
+        from pinchbot.metrics import bowl_diameter
 
         z = clouds[0][:, 2]
         height = float(np.percentile(z, 99) - np.percentile(z, 1))

@@ -1,6 +1,6 @@
 """Evaluation: metrics, closed-loop evaluation on held-out goals, the paper's tables and figures.
 
-* :mod:`pinchbot.eval.metrics` — CD, EMD, the bowl-diameter circle.
+* :mod:`pinchbot.metrics` — CD, EMD, the bowl-diameter circle.
 * :mod:`pinchbot.eval.goals` — held-out goal demonstrations and the evaluation seed scheme.
 * :mod:`pinchbot.eval.runner` — ``evaluate(policy, out_dir, EvalConfig(...))`` (workers, resume).
 * :mod:`pinchbot.eval.tables` — Tables I-III and per-evaluation summaries from episode files.

@@ -87,7 +87,7 @@ def register(sub) -> None:
 
 
 def _metrics(args) -> int:
-    from pinchbot.eval.metrics import compare_clouds
+    from pinchbot.metrics import compare_clouds
     from pinchbot.utils.io import load_cloud
 
     a, b = load_cloud(args.cloud_a), load_cloud(args.cloud_b)

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pinchbot.eval.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.eval.tables import load_episodes
+from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.utils.io import atomic_write_json, atomic_write_text
 
 

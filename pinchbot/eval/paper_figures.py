@@ -57,7 +57,7 @@ def augmented_demo_clouds(demos_path: Path, rotation_step_deg: float, max_points
     """
     from pinchbot.data.augmentation import rotate_episode, rotation_angles_deg
     from pinchbot.data.store import read_episodes
-    from pinchbot.eval.metrics import bowl_diameter_mm
+    from pinchbot.metrics import bowl_diameter_mm
 
     eps = read_episodes(demos_path)
     angles = rotation_angles_deg(rotation_step_deg)

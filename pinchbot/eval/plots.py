@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pinchbot.eval.metrics import bowl_axis_xy
 from pinchbot.eval.tables import load_episodes
+from pinchbot.metrics import bowl_axis_xy
 from pinchbot.utils.io import atomic_save_figure
 
 SLAB_M = 0.006

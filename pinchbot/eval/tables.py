@@ -3,7 +3,7 @@
 Every number in a table is the mean / std (numpy's population std, ddof 0) over the finished
 episode JSONs of one evaluation folder (``<eval_dir>/episodes/*.json``, written by
 :mod:`pinchbot.eval.runner`); the CSV lists how many episodes and which folder each cell came from.
-The sampling-floor note of :mod:`pinchbot.eval.metrics` is printed beside every table.
+The sampling-floor note of :mod:`pinchbot.metrics` is printed beside every table.
 
 Metrics (final state vs goal): ``cd`` CD [mm], ``emd`` EMD [mm], ``mse`` squared diameter error
 [cm^2] (the paper's "MSE"), ``diam_err`` absolute diameter error [mm], ``n_actions`` executed actions.
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pinchbot.eval.metrics import SAMPLING_FLOOR_NOTE
+from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.utils.io import atomic_write_text
 
 METRICS = {

@@ -1,6 +1,6 @@
 """Batched, differentiable Chamfer distance in torch (the training loss of reconstruction pre-training).
 
-Same definition as ``pinchbot.eval.metrics.chamfer_distance``: the SUM of the two directional mean
+Same definition as ``pinchbot.metrics.chamfer_distance``: the SUM of the two directional mean
 nearest-neighbour distances, Euclidean (not squared). ``squared=True`` gives the squared variant
 (Point-BERT's "CD-L2"), which is smoother near zero.
 """

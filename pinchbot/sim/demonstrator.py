@@ -24,8 +24,8 @@ import numpy as np
 
 from pinchbot.config import check
 from pinchbot.data.episode import Episode
-from pinchbot.eval.metrics import bowl_axis_xy, bowl_radius
 from pinchbot.frames import N_POINTS, STAGE_CENTER_XY_M, STAGE_TOP_Z_M, wrap_rz_deg
+from pinchbot.metrics import bowl_axis_xy, bowl_radius
 from pinchbot.sim.world import ClayWorld, SimConfig, cylinder_radius_m
 
 DIAMETER_RANGE_M = (0.07, 0.12)

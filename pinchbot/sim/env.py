@@ -26,8 +26,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from pinchbot.eval.metrics import chamfer_mm
 from pinchbot.frames import HOME_ACTION, N_POINTS, WORKSPACE_HIGH, WORKSPACE_LOW
+from pinchbot.metrics import chamfer_mm
 from pinchbot.sim.world import ClayWorld, SimConfig, validate_action
 from pinchbot.utils.io import validate_cloud
 
