@@ -168,6 +168,17 @@ def tool_rotation(rx_deg: float, ry_deg: float, rz_deg: float) -> np.ndarray:
     return rot_z @ rot_y @ rot_x @ r_down
 
 
+def tool_euler_deg(rotation) -> np.ndarray:
+    """Inverse of :func:`tool_rotation`: Euler angles (3,) [deg] ``[Rx, Ry, Rz]`` of a world-from-tool
+    rotation (3x3), Rz wrapped into ``RZ_WINDOW_DEG`` (e.g. a pose read from the robot's state)."""
+    from scipy.spatial.transform import Rotation
+
+    r_down = np.diag([1.0, -1.0, -1.0])
+    m = np.asarray(rotation, dtype=np.float64) @ r_down  # = Rz @ Ry @ Rx
+    rx, ry, rz = Rotation.from_matrix(m).as_euler("xyz", degrees=True)
+    return np.array([rx, ry, float(wrap_rz_deg(rz))])
+
+
 def rotate_about_stage_xy(xy: np.ndarray, angle_deg: float) -> np.ndarray:
     """Rotate points (..., 2) [m] about the stage centre's vertical axis by ``angle_deg``."""
     c = np.asarray(STAGE_CENTER_XY_M)
