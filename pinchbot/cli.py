@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "pinchbot.models.cli",
     "pinchbot.policy.cli",
     "pinchbot.eval.cli",
+    "pinchbot.robot.cli",
 )
 
 

@@ -92,10 +92,17 @@ class SimRobot(Robot):
     def snapshot(self) -> dict:
         """The clay and the TCP, to resume a recording in a new process (the rig keeps its clay)."""
         s = self.world.get_state()
-        return {"occ": s["occ"], "meta": {k: v for k, v in s.items() if k != "occ"}, "pose": self._pose}
+        meta = {k: v for k, v in s.items() if k != "occ"}
+        # The sampling generator too, so a resumed run observes what an uninterrupted one would.
+        meta["rng_state"] = self.world._rng.bit_generator.state
+        return {"occ": s["occ"], "meta": meta, "pose": self._pose}
 
     def restore(self, snap: dict) -> None:
-        self.world.set_state({"occ": snap["occ"], **snap["meta"]})
+        meta = dict(snap["meta"])
+        rng_state = meta.pop("rng_state", None)
+        self.world.set_state({"occ": snap["occ"], **meta})
+        if rng_state is not None:
+            self.world._rng.bit_generator.state = rng_state
         self._pose = snap["pose"]
 
     def _squeeze(self, d: float) -> None:
