@@ -14,7 +14,8 @@ executed pinch, and ``reset(options={"resume": ...})`` continues from there.
 
 Reset options: ``height_m`` (the cylinder; the simulator makes it, on the rig a person places it),
 ``goal_cloud`` (N, 3) [m] or ``goal_diameter_m`` (a demonstrator goal, as ``PinchPot-v0``), and
-``resume`` ``{"prev_action": (8,), "n_actions": k}`` to continue an interrupted episode.
+``resume`` ``{"prev_action": (8,), "n_actions": k, "cloud": (N, 3), "sim": snapshot or None}`` to
+continue an interrupted episode.
 """
 
 from __future__ import annotations
@@ -89,7 +90,13 @@ class RealPinchEnv(gym.Env):
         self._prev = HOME_ACTION.copy() if resume is None else np.asarray(resume["prev_action"], np.float32)
         self._steps = 0 if resume is None else int(resume["n_actions"])
         self.robot.move_to_observation()
-        self._cloud = self._observe()
+        if resume is not None and resume.get("sim") is not None and hasattr(self.robot, "restore"):
+            # The simulator continues exactly: its clay and sampling state as journaled, and the last
+            # journaled cloud (on the rig the clay is simply there and is observed again).
+            self.robot.restore({**resume["sim"], "pose": self.robot.state()})
+            self._cloud = np.asarray(resume["cloud"], dtype=np.float32)
+        else:
+            self._cloud = self._observe()
         if resume is None and self.journal is not None:
             self.journal.write_array("initial_cloud", self._cloud)
         return self._obs(), {"height_m": height, "n_actions": self._steps, "torn": False}

@@ -120,7 +120,9 @@ def run_on_robot(
     options = {"height_m": spec.height_m, "goal_cloud": spec.goal}
     run_cfg, sub = cfg, subgoals
     if k:
-        options["resume"] = {"prev_action": done[-1]["prev_action"], "n_actions": k}
+        last = journal.arrays(done[-1]["index"])
+        sim = {"occ": last["sim_occ"], "meta": done[-1]["sim_meta"]} if "sim_occ" in last else None
+        options["resume"] = {"prev_action": done[-1]["prev_action"], "n_actions": k, "cloud": last["cloud"], "sim": sim}
         proj = replace(cfg.projection, start_step=max(0, cfg.projection.start_step - k))
         run_cfg = replace(cfg, max_actions=max(cfg.max_actions - k, 1), projection=proj)
         sub = _OffsetSubgoals(subgoals, k) if subgoals is not None else None
