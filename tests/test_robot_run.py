@@ -129,9 +129,10 @@ def test_pinchbot_run_on_the_simulator_gives_exactly_the_evaluation_episode(tiny
     assert _strip({k: run[k] for k in ev if k != "clouds_file"}) == _strip(
         {k: v for k, v in ev.items() if k != "clouds_file"}
     )
-    with np.load(tmp_path / "eval" / "episodes" / f"{name}.npz") as a, np.load(
-        tmp_path / "run" / "episodes" / f"{name}.npz"
-    ) as b:
+    with (
+        np.load(tmp_path / "eval" / "episodes" / f"{name}.npz") as a,
+        np.load(tmp_path / "run" / "episodes" / f"{name}.npz") as b,
+    ):
         np.testing.assert_array_equal(a["clouds"], b["clouds"])
         np.testing.assert_array_equal(a["goal"], b["goal"])
     assert len(run["pinches"]) == run["n_actions"] and all(p["safety"]["ok"] for p in run["pinches"])
@@ -188,7 +189,9 @@ def test_an_interrupted_run_stops_opens_and_resumes_from_the_last_executed_pinch
     assert partial["interrupted"][0]["phase"] == "approach" and partial["interrupted"][0]["step"] == 2
     rec = run_on_robot(robot, SimOracleSource(), policy, spec, tmp_path, cfg)  # the same command again
     assert rec["complete"] and rec["resumed_at"] == [2] and rec["n_actions"] == PINCHES
-    np.testing.assert_allclose(np.array([s["action"] for s in rec["steps"]])[:, :7], demo.actions[:PINCHES], atol=1e-6)
+    np.testing.assert_allclose(
+        np.array([s["action"] for s in rec["steps"]])[:, :7], demo.actions[:PINCHES], atol=1e-6
+    )
     assert not (tmp_path / "episodes" / "ep.partial.json").exists()
     with np.load(tmp_path / "episodes" / "ep.npz") as z:
         np.testing.assert_array_equal(z["clouds"], demo.clouds[: PINCHES + 1])  # as if never interrupted

@@ -36,7 +36,9 @@ def register(sub) -> None:
     r.add_argument("--no-projection", action="store_true", help="execute the raw policy actions")
     r.add_argument("--margin-mm", type=float, default=None, help="projection margin in mm (default 15)")
     r.add_argument("--device", default="cpu", help="torch device for the policy (default cpu)")
-    r.add_argument("--goal-cache", default=None, help="folder caching goal demonstrations (default OUT/goals)")
+    r.add_argument(
+        "--goal-cache", default=None, help="folder caching goal demonstrations (default OUT/goals)"
+    )
     r.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="robot config overrides")
     r.set_defaults(func=_run)
 
@@ -72,7 +74,9 @@ def build_robot(kind: str, config: str | None, overrides, rig: str | None, dry_r
 
     cfg = load_robot_config(config or f"robot-{kind}", overrides)
     if cfg.backend != kind:
-        raise ValueError(f"--robot {kind} with a {cfg.backend!r} config ({config}); use robot-{kind} or a matching YAML")
+        raise ValueError(
+            f"--robot {kind} with a {cfg.backend!r} config ({config}); use robot-{kind} or a matching YAML"
+        )
     if rig is not None and not Path(rig).exists():
         raise FileNotFoundError(f"--rig {rig}: no such rig file")
     if kind == "sim":
@@ -166,7 +170,10 @@ def _run(args) -> int:
             for w in p["waypoints"] or []:
                 pos = ", ".join(f"{v:.4f}" for v in w["position_m"])
                 eul = ", ".join(f"{v:.1f}" for v in w["euler_deg"])
-                print(f"  {w['phase']:9s} {w['kind']:7s} ({pos}) m  ({eul}) deg  gap {w['gap_m']:.4f} m  {w['duration_s']:.2f} s")
+                print(
+                    f"  {w['phase']:9s} {w['kind']:7s} ({pos}) m  ({eul}) deg  "
+                    f"gap {w['gap_m']:.4f} m  {w['duration_s']:.2f} s"
+                )
     for r in rec["refused"]:
         print(f"refused at step {r['step']}: {'; '.join(r['reasons'])}")
     f = rec["final"]

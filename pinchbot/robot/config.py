@@ -145,8 +145,16 @@ class SafetyConfig:
             "safety.box_low_m must be below safety.box_high_m",
         )
         for name in ("on_out_of_box", "on_too_low", "on_rz_gap", "on_too_fast"):
-            check(getattr(self, name) in MODES, f"safety.{name} must be one of {MODES}, got {getattr(self, name)!r}")
-        for name in ("max_linear_speed_m_s", "max_angular_speed_deg_s", "max_gripper_speed_m_s", "max_force_n"):
+            check(
+                getattr(self, name) in MODES,
+                f"safety.{name} must be one of {MODES}, got {getattr(self, name)!r}",
+            )
+        for name in (
+            "max_linear_speed_m_s",
+            "max_angular_speed_deg_s",
+            "max_gripper_speed_m_s",
+            "max_force_n",
+        ):
             check(getattr(self, name) > 0, f"safety.{name} must be > 0, got {getattr(self, name)}")
         check(self.tip_m >= 0, f"safety.tip_m must be >= 0 m, got {self.tip_m}")
 
@@ -178,7 +186,10 @@ class FrankaConfig:
             0 < self.relative_dynamics_factor <= 1,
             f"franka.relative_dynamics_factor must be in (0, 1], got {self.relative_dynamics_factor}",
         )
-        check(self.collision_torque_nm > 0 and self.collision_force_n > 0, "franka collision thresholds must be > 0")
+        check(
+            self.collision_torque_nm > 0 and self.collision_force_n > 0,
+            "franka collision thresholds must be > 0",
+        )
 
 
 @dataclass
@@ -194,7 +205,8 @@ class RobotConfig:
         check(self.backend in BACKENDS, f"robot backend must be one of {BACKENDS}, got {self.backend!r}")
         check(
             self.primitive.force_n <= self.safety.max_force_n,
-            f"primitive.force_n {self.primitive.force_n} N exceeds safety.max_force_n {self.safety.max_force_n} N",
+            f"primitive.force_n {self.primitive.force_n} N exceeds "
+            f"safety.max_force_n {self.safety.max_force_n} N",
         )
 
 

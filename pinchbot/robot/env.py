@@ -85,7 +85,9 @@ class RealPinchEnv(gym.Env):
                 goal = goal[idx]
         else:
             diameter = float(options.get("goal_diameter_m", DEFAULT_GOAL_DIAMETER_M))
-            goal = demonstrator_goal(round(diameter, 6), int(options.get("goal_seed", 0)), n_points=self.n_points)
+            goal = demonstrator_goal(
+                round(diameter, 6), int(options.get("goal_seed", 0)), n_points=self.n_points
+            )
         self._goal = np.asarray(goal, dtype=np.float32)
         self._prev = HOME_ACTION.copy() if resume is None else np.asarray(resume["prev_action"], np.float32)
         self._steps = 0 if resume is None else int(resume["n_actions"])
@@ -111,7 +113,12 @@ class RealPinchEnv(gym.Env):
             entry.update(status="refused", waypoints=None)
             self._journal(entry)
             cd = chamfer_mm(self._cloud, self._goal)
-            info = {"refused": decision.refused, "safety": decision.to_dict(), "n_actions": self._steps, "cd_mm": cd}
+            info = {
+                "refused": decision.refused,
+                "safety": decision.to_dict(),
+                "n_actions": self._steps,
+                "cd_mm": cd,
+            }
             return self._obs(), -cd, False, True, info
         entry["waypoints"] = [w.to_dict() for w in decision.waypoints]
         phase = {"name": None}

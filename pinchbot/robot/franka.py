@@ -104,7 +104,13 @@ def gripper_command(w: Waypoint, cfg: RobotConfig, from_gap_m: float) -> Gripper
         eps = cfg.primitive.grasp_epsilon_m
         return GripperCommand(
             "grasp",
-            {"width": float(w.gap_m), "speed": speed, "force": float(w.force_n), "epsilon_inner": eps, "epsilon_outer": eps},
+            {
+                "width": float(w.gap_m),
+                "speed": speed,
+                "force": float(w.force_n),
+                "epsilon_inner": eps,
+                "epsilon_outer": eps,
+            },
         )
     return GripperCommand("move", {"width": float(w.gap_m), "speed": speed})
 

@@ -52,6 +52,7 @@ class Robot(ABC):
 
     def new_clay(self, height_m: float, seed: int | None = None) -> None:
         """A fresh cylinder is on the stage (the simulator makes one; on the rig a person does)."""
+        return None
 
     def contact_info(self) -> dict:
         """What the backend knows about the last pinch's contact (the simulator: moved volume, tearing)."""

@@ -150,7 +150,9 @@ def write_store(out) -> Path | None:
     return writer.finish()
 
 
-def record_demonstrations(robot: Robot, source, out, prompter, height_m: float, seed: int = 0, say=print) -> Path | None:
+def record_demonstrations(
+    robot: Robot, source, out, prompter, height_m: float, seed: int = 0, say=print
+) -> Path | None:
     """Record episodes until the person aborts; returns the store (None if no episode ended)."""
     cfg = robot.config
     tag = "sim" if robot.name.startswith("sim") else "real"
@@ -172,7 +174,9 @@ def record_demonstrations(robot: Robot, source, out, prompter, height_m: float, 
                 journal = StepJournal(journal_root(out) / f"ep{k:03d}")
                 robot.new_clay(height_m, seed + k)
                 robot.move_to_observation()
-                journal.write_meta({"height_m": height_m, "seed": seed + k, "source": tag, "info": {"robot": robot.name}})
+                journal.write_meta(
+                    {"height_m": height_m, "seed": seed + k, "source": tag, "info": {"robot": robot.name}}
+                )
                 journal.write_array("initial_cloud", source.observe(robot))
                 _save_state(robot, journal, "initial")  # after the capture: its sampling state follows it
             while True:
@@ -208,7 +212,9 @@ def _pinch(robot: Robot, source, journal: StepJournal, cfg) -> None:
     tail, refused, _ = check_waypoints(plan_release(action, p), cfg.safety, pose)
     if refused:
         robot.stop()
-        raise RobotError(f"the way back from this pinch is refused ({'; '.join(refused)}); guide the arm out by hand")
+        raise RobotError(
+            f"the way back from this pinch is refused ({'; '.join(refused)}); guide the arm out by hand"
+        )
     robot.execute(tail)
     cloud = source.observe(robot)
     check = check_action(action, cfg, pose)

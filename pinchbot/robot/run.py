@@ -116,13 +116,20 @@ def run_on_robot(
         )
     done = [e for e in journal.entries() if e["status"] == "executed"]
     k = len(done)
-    env = RealPinchEnv(robot, source, max_steps=cfg.max_actions, gamma_threshold=cfg.gamma_threshold, journal=journal)
+    env = RealPinchEnv(
+        robot, source, max_steps=cfg.max_actions, gamma_threshold=cfg.gamma_threshold, journal=journal
+    )
     options = {"height_m": spec.height_m, "goal_cloud": spec.goal}
     run_cfg, sub = cfg, subgoals
     if k:
         last = journal.arrays(done[-1]["index"])
         sim = {"occ": last["sim_occ"], "meta": done[-1]["sim_meta"]} if "sim_occ" in last else None
-        options["resume"] = {"prev_action": done[-1]["prev_action"], "n_actions": k, "cloud": last["cloud"], "sim": sim}
+        options["resume"] = {
+            "prev_action": done[-1]["prev_action"],
+            "n_actions": k,
+            "cloud": last["cloud"],
+            "sim": sim,
+        }
         proj = replace(cfg.projection, start_step=max(0, cfg.projection.start_step - k))
         run_cfg = replace(cfg, max_actions=max(cfg.max_actions - k, 1), projection=proj)
         sub = _OffsetSubgoals(subgoals, k) if subgoals is not None else None
@@ -206,7 +213,11 @@ def _record(journal, n_before, result, spec, cfg, policy_name, robot, dry_run) -
         stop_reason = result.stop_reason
     goal = np.asarray(spec.goal, dtype=np.float32)
     clouds = _clouds(journal, result)
-    initial = result.initial if result is not None and not prior else compare_clouds(clouds[0], goal, cfg.emd_every_step)
+    initial = (
+        result.initial
+        if result is not None and not prior
+        else compare_clouds(clouds[0], goal, cfg.emd_every_step)
+    )
     final = result.final if result is not None else compare_clouds(clouds[-1], goal, with_emd=True)
     rec = _head(spec, cfg, policy_name)
     rec.update(

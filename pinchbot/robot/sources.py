@@ -89,4 +89,6 @@ class PerceptionSource:
         else:
             frames = self._cameras.capture(T_base_ee=t)
         self.last_frames = frames
-        return np.asarray(self._fuse(frames, self.rig, n_points=self.n_points, seed=self.seed), dtype=np.float32)
+        return np.asarray(
+            self._fuse(frames, self.rig, n_points=self.n_points, seed=self.seed), dtype=np.float32
+        )
