@@ -88,3 +88,23 @@ def test_franky_is_named_when_missing(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_franky)
     with pytest.raises(ImportError, match=r"pinchbot\[franka\]"):
         franka.import_franky()
+
+
+def test_the_cli_names_what_a_franka_run_needs(tmp_path, capsys):
+    from pinchbot.cli import main
+
+    args = [
+        "run",
+        "--robot",
+        "franka",
+        "--policy",
+        str(tmp_path),
+        "--goal",
+        "10",
+        "--out",
+        str(tmp_path / "o"),
+    ]
+    assert main(args) == 2
+    assert "--rig RIG.yaml" in capsys.readouterr().err
+    assert main(["record", "--robot", "franka", "--hand", "scripted", "--out", str(tmp_path / "d.zarr")]) == 2
+    assert "person guides the arm" in capsys.readouterr().err

@@ -16,6 +16,7 @@ from pinchbot.robot.run import EpisodeSpec, run_on_robot
 from pinchbot.robot.safety import check_action
 from pinchbot.robot.sim_backend import SimRobot
 from pinchbot.robot.sources import SimOracleSource
+from pinchbot.sim.world import ClayWorld
 
 GOOD = [0.655, 0.012, 0.118, 2.0, -1.5, 95.0, 0.012, -1.0]
 
@@ -115,16 +116,17 @@ def test_a_refused_step_moves_nothing_and_ends_the_episode():
     np.testing.assert_array_equal(obs2["agent_pos"], obs["agent_pos"])
 
 
-def _spec(goal):
-    return EpisodeSpec("ep", goal, 0.06, env_seed=3, policy_seed=3)
+def _spec():
+    world = ClayWorld()
+    world.reset(0.07, seed=9)  # another cylinder as the goal: any cloud will do here
+    return EpisodeSpec("ep", world.sample_surface(2048), 0.06, env_seed=3, policy_seed=3)
 
 
 def test_a_refusal_is_in_the_episode_record(tmp_path):
     robot = _robot()
-    goal = np.random.default_rng(0).normal(0.63, 0.02, (2048, 3))
     policy = ReplayPolicy([GOOD, _with(z=STAGE_TOP_Z_M + 0.005), GOOD, _with(gamma=1.0)])
     cfg = RolloutConfig(projection=ProjectionConfig(enabled=False))
-    rec = run_on_robot(robot, SimOracleSource(), policy, _spec(goal), tmp_path, cfg)
+    rec = run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, cfg)
     assert rec["n_actions"] == 1 == robot.world.n_pinches and rec["stop_reason"] == "env"
     assert rec["refused"] == [{"step": 1, "reasons": rec["pinches"][1]["safety"]["refused"]}]
     assert "too low" in rec["refused"][0]["reasons"][0]
@@ -136,11 +138,10 @@ def test_a_refusal_is_in_the_episode_record(tmp_path):
 
 def test_a_nan_from_the_policy_is_refused_and_recorded_before_anything_moves(tmp_path):
     robot = _robot()
-    goal = np.random.default_rng(0).normal(0.63, 0.02, (2048, 3))
     policy = ReplayPolicy([GOOD, _with(x=np.nan), GOOD])
     cfg = RolloutConfig(projection=ProjectionConfig(enabled=False))
     with pytest.raises(ValueError, match="non-finite"):
-        run_on_robot(robot, SimOracleSource(), policy, _spec(goal), tmp_path, cfg)
+        run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, cfg)
     assert robot.world.n_pinches == 1
     partial = json.loads((tmp_path / "episodes" / "ep.partial.json").read_text())
     assert partial["complete"] is False and partial["n_actions"] == 1

@@ -69,6 +69,13 @@ def register(sub) -> None:
 
 def build_robot(kind: str, config: str | None, overrides, rig: str | None, dry_run: bool = False):
     """(robot, cloud source) for ``--robot KIND``; the simulator observes itself unless a rig is given."""
+    try:
+        return _build_robot(kind, config, overrides, rig, dry_run)
+    except ImportError as e:  # a missing extra: one sentence naming it
+        raise ValueError(str(e)) from None
+
+
+def _build_robot(kind, config, overrides, rig, dry_run):
     from pinchbot.robot.config import load_robot_config
     from pinchbot.robot.sources import PerceptionSource, SimOracleSource
 
@@ -79,17 +86,18 @@ def build_robot(kind: str, config: str | None, overrides, rig: str | None, dry_r
         )
     if rig is not None and not Path(rig).exists():
         raise FileNotFoundError(f"--rig {rig}: no such rig file")
+    if kind == "franka" and rig is None:
+        raise ValueError("--robot franka needs --rig RIG.yaml (the cameras that observe the clay)")
+    # The cameras first: a missing extra or a bad rig file fails before the robot is connected.
+    source = PerceptionSource(rig, simulated=kind == "sim") if rig else SimOracleSource()
     if kind == "sim":
         from pinchbot.robot.sim_backend import SimRobot
 
         robot = SimRobot(cfg)
     else:
-        if rig is None:
-            raise ValueError("--robot franka needs --rig RIG.yaml (the cameras that observe the clay)")
         from pinchbot.robot.franka import FrankaRobot
 
         robot = FrankaRobot(cfg)
-    source = PerceptionSource(rig, simulated=kind == "sim") if rig else SimOracleSource()
     if dry_run:
         from pinchbot.robot.sim_backend import DryRunRobot
 
@@ -132,6 +140,28 @@ def _episode_spec(args, policy):
     return es, SubgoalSchedule(ep.clouds, *sub) if sub else None
 
 
+def _robot_errors(fn):
+    """A robot error (reflex, lost connection) ends the command with one line and exit code 1; the
+    robot was already stopped and the journal holds every executed pinch."""
+    import functools
+    import sys
+
+    @functools.wraps(fn)
+    def wrapped(args) -> int:
+        from pinchbot.robot.interface import RobotError
+
+        try:
+            return fn(args)
+        except RobotError as e:
+            print(
+                f"pinchbot {args.command}: robot error: {e}; run the same command to resume", file=sys.stderr
+            )
+            return 1
+
+    return wrapped
+
+
+@_robot_errors
 def _run(args) -> int:
     import torch
 
@@ -166,7 +196,8 @@ def _run(args) -> int:
     )
     if args.dry_run:
         for p in rec["pinches"]:
-            print(f"pinch {p['step']}: {p['status']}")
+            status = "commanded, nothing moved" if p["status"] == "executed" else p["status"]
+            print(f"pinch {p['step']}: {status}")
             for w in p["waypoints"] or []:
                 pos = ", ".join(f"{v:.4f}" for v in w["position_m"])
                 eul = ", ".join(f"{v:.1f}" for v in w["euler_deg"])
@@ -184,6 +215,7 @@ def _run(args) -> int:
     return 0
 
 
+@_robot_errors
 def _record(args) -> int:
     from pinchbot.robot.record import KeyboardPrompter, ScriptedHand, record_demonstrations
 
