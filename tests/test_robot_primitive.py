@@ -114,3 +114,14 @@ def test_every_rotate_segment_of_a_pinch_turns_less_than_180_degrees():
         path = [0.0, *turns]
         assert max(abs(b - a) for a, b in zip(path, path[1:])) <= 100.0 + 1e-9
         assert turns[-1] == 0.0
+
+
+def test_a_pose_read_back_from_its_rotation_gives_the_actions_euler_angles():
+    from pinchbot.frames import tool_euler_deg
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        euler = [rng.uniform(-60, 60), rng.uniform(-30, 30), rng.uniform(*RZ_WINDOW_DEG)]
+        np.testing.assert_allclose(tool_euler_deg(tool_rotation(*euler)), euler, atol=1e-9)
+    # an Rz outside the window reads back wrapped into it: the same pose
+    np.testing.assert_allclose(tool_euler_deg(tool_rotation(0.0, 0.0, 300.0)), [0.0, 0.0, -60.0], atol=1e-9)

@@ -195,3 +195,21 @@ def test_an_interrupted_run_stops_opens_and_resumes_from_the_last_executed_pinch
     assert not (tmp_path / "episodes" / "ep.partial.json").exists()
     with np.load(tmp_path / "episodes" / "ep.npz") as z:
         np.testing.assert_array_equal(z["clouds"], demo.clouds[: PINCHES + 1])  # as if never interrupted
+
+
+def test_the_keyboard_prompt_records_typed_pinches_and_undo_restores_the_clay(
+    tmp_path, monkeypatch, capsys, demos
+):
+    import io
+
+    first, second = (" ".join(repr(float(v)) for v in a) for a in demos[0].actions[:2])
+    # start; a wrong key; pinch (a wrong pose first); a stray pinch, undone; the second pinch; end; abort
+    typed = ["n", "x", "n", "0.6 0.0", first, "n", first, "u", "n", second, "e", "a"]
+    monkeypatch.setattr(sys, "stdin", io.StringIO("\n".join(typed) + "\n"))
+    out = tmp_path / "typed.zarr"
+    assert main(["record", "--robot", "sim", "--out", str(out), "--height", str(HEIGHT)]) == 0
+    ep = EpisodeStore(out).episode(0)
+    np.testing.assert_array_equal(ep.actions, demos[0].actions[:2])
+    np.testing.assert_array_equal(ep.clouds, demos[0].clouds[:3])  # as if the stray pinch never happened
+    printed = capsys.readouterr().out
+    assert "keys: n = next pinch" in printed and "seven numbers" in printed

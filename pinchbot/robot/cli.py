@@ -217,7 +217,7 @@ def _run(args) -> int:
 
 @_robot_errors
 def _record(args) -> int:
-    from pinchbot.robot.record import KeyboardPrompter, ScriptedHand, record_demonstrations
+    from pinchbot.robot.record import KeyboardHand, KeyboardPrompter, ScriptedHand, record_demonstrations
 
     if args.hand == "scripted" and args.robot != "sim":
         raise ValueError("--hand scripted drives the simulator only; on the Franka a person guides the arm")
@@ -226,8 +226,8 @@ def _record(args) -> int:
         prompter = ScriptedHand(
             robot, args.height, args.diameter / 100.0, args.seed, args.episodes, args.max_pinches
         )
-    else:
-        prompter = KeyboardPrompter()
+    else:  # on the simulator the keyboard also says where the "hand" puts the fingers
+        prompter = KeyboardHand(robot) if args.robot == "sim" else KeyboardPrompter()
     path = record_demonstrations(robot, source, args.out, prompter, args.height, args.seed)
     print(f"store: {path}" if path else "no episode ended; nothing written to the store")
     return 0

@@ -67,6 +67,11 @@ class RealPinchEnv(gym.Env):
         self._steps = 0
         self.raw_action = None  # the policy's action before projection, if the caller notes it
 
+    @property
+    def n_actions(self) -> int:
+        """Pinches executed in this episode (resumed ones included)."""
+        return self._steps
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = dict(options or {})

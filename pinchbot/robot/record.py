@@ -56,6 +56,29 @@ class KeyboardPrompter:
             print(f"  keys: {', '.join(f'{k} = {KEYS.get(k, k)}' for k in keys)}")
 
 
+class KeyboardHand(KeyboardPrompter):
+    """The simulator's keyboard "hand": after ``n`` the person types the pinch pose
+    ``x y z Rx Ry Rz d`` (m, deg, m) and the arm is guided there; the squeeze stops at d."""
+
+    def __init__(self, robot):
+        self.robot = robot
+
+    def ask(self, kind, message, keys, episode, pinch) -> str:
+        key = super().ask(kind, message, keys, episode, pinch)
+        while kind == "pinch" and key == "n":
+            text = input("  pinch pose x y z Rx Ry Rz d [m, deg, m]: ")
+            try:
+                a = np.array([float(v) for v in text.replace(",", " ").split()], dtype=np.float64)
+            except ValueError:
+                a = np.zeros(0)
+            if a.shape == (7,) and np.all(np.isfinite(a)):
+                self.robot.guide_to(a[:3], a[3:6])
+                self.robot.hand_stop_m = float(a[6])
+                break
+            print("  seven numbers, e.g. 0.655 0.012 0.118 2 0 95 0.012")
+        return key
+
+
 class ScriptedHand:
     """A scripted person for the simulator: episode k replays ``demonstrate(height, diameter, seed + k)``
     (at most ``max_pinches`` of its pinches), guiding the arm to each pose and saying where the squeeze

@@ -59,7 +59,7 @@ class _NotingPolicy:
         a = self.policy.select_action(obs)
         self.env.raw_action = np.asarray(a, dtype=np.float64)
         if not np.all(np.isfinite(self.env.raw_action)) and self.env.journal is not None:
-            entry = {"step": self.env._steps, "status": "refused", "raw_action": None}
+            entry = {"step": self.env.n_actions, "status": "refused", "raw_action": None}
             entry["safety"] = {"ok": False, "refused": ["the policy returned NaN or inf; nothing moved"]}
             self.env.journal.append(entry)
         return a
