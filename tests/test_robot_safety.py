@@ -127,7 +127,7 @@ def test_a_refusal_is_in_the_episode_record(tmp_path):
     policy = ReplayPolicy([GOOD, _with(z=STAGE_TOP_Z_M + 0.005), GOOD, _with(gamma=1.0)])
     cfg = RolloutConfig(projection=ProjectionConfig(enabled=False))
     rec = run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, cfg)
-    assert rec["n_actions"] == 1 == robot.world.n_pinches and rec["stop_reason"] == "env"
+    assert rec["n_actions"] == 1 == robot.world.n_pinches and rec["stop_reason"] == "refused"
     assert rec["refused"] == [{"step": 1, "reasons": rec["pinches"][1]["safety"]["refused"]}]
     assert "too low" in rec["refused"][0]["reasons"][0]
     on_disk = json.loads((tmp_path / "episodes" / "ep.json").read_text())

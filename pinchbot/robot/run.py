@@ -9,6 +9,7 @@ interruptions. While it runs, ``OUT/robot/<name>/`` journals every step (cloud, 
 Ctrl-C or a robot error ``OUT/episodes/<name>.partial.json`` holds the record up to the last
 executed pinch, and the same command resumes the episode from there (the loop's cap, projection
 start and sub-goal index continue from the executed count). A finished episode is not redone.
+``stop_reason`` is the loop's ("gamma", "cap", "env"), or "refused" when a refused action ended it.
 """
 
 from __future__ import annotations
@@ -205,12 +206,14 @@ def _record(journal, n_before, result, spec, cfg, policy_name, robot, dry_run) -
     steps = [_journal_step(e, i) for i, e in enumerate(prior)]
     new = entries[n_before:]
     refused = [e for e in entries if e["status"] == "refused"]
-    stop_reason = "gamma"
+    done = [e for e in entries if e["status"] == "executed"]
+    stop_reason = "gamma" if done and done[-1]["action"][7] > cfg.gamma_threshold else "cap"
     if result is not None:
         for s, e in zip(result.steps, new):
             if e["status"] == "executed":
                 steps.append({**asdict(s), "step": len(steps)})
-        stop_reason = result.stop_reason
+        # A refusal ends the episode with nothing moved: say so (the loop only saw the env end it).
+        stop_reason = "refused" if new and new[-1]["status"] == "refused" else result.stop_reason
     goal = np.asarray(spec.goal, dtype=np.float32)
     clouds = _clouds(journal, result)
     initial = (
