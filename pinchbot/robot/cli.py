@@ -136,6 +136,7 @@ def _episode_spec(args, policy):
         run=spec.run,
         goal_seed=spec.seed,
         goal_demo_actions=len(ep.actions),
+        subgoals=list(sub) if sub else None,
     )
     return es, SubgoalSchedule(ep.clouds, *sub) if sub else None
 

@@ -35,6 +35,7 @@ from pinchbot.robot.interface import Robot, RobotError
 from pinchbot.robot.journal import StepJournal
 from pinchbot.robot.primitive import plan_release
 from pinchbot.robot.safety import check_action, check_waypoints
+from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.utils.io import atomic_write_json
 
 KEYS = {"n": "next pinch", "u": "undo last", "e": "end episode", "a": "abort"}
@@ -92,8 +93,6 @@ class ScriptedHand:
 
     def actions(self, episode: int) -> np.ndarray:
         if episode not in self._actions:
-            from pinchbot.sim.demonstrator import demonstrate
-
             a = demonstrate(self.height_m, self.diameter_m, self.seed + episode).actions
             self._actions[episode] = a[: self.max_pinches] if self.max_pinches else a
         return self._actions[episode]

@@ -14,6 +14,8 @@ start and sub-goal index continue from the executed count). A finished episode i
 
 from __future__ import annotations
 
+import io
+import json
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -31,7 +33,8 @@ from pinchbot.utils.io import atomic_write_bytes, atomic_write_json
 @dataclass
 class EpisodeSpec:
     """Which episode: ``name`` (file stem), goal (N, 3) [m], cylinder height [m], seeds, and the
-    evaluation fields it mirrors (``goal_cm``, ``run``, ``goal_seed``, ``goal_demo_actions``)."""
+    evaluation fields it mirrors (``goal_cm``, ``run``, ``goal_seed``, ``goal_demo_actions``, and
+    ``subgoals`` = [step, count] for a sub-goal policy)."""
 
     name: str
     goal: np.ndarray
@@ -42,6 +45,7 @@ class EpisodeSpec:
     run: int | None = None
     goal_seed: int | None = None
     goal_demo_actions: int | None = None
+    subgoals: list | None = None
 
 
 class _NotingPolicy:
@@ -92,8 +96,6 @@ def run_on_robot(
     dry_run: bool = False,
 ) -> dict:
     """Run (or resume, or return the finished) episode ``spec``; returns its record."""
-    import json
-
     cfg = cfg or RolloutConfig()
     t_start = time.perf_counter()
     json_path, npz_path, partial_path = episode_paths(out_dir, spec.name)
@@ -153,8 +155,6 @@ def run_on_robot(
     record["wall_time_s"] = time.perf_counter() - t_start
     clouds = _clouds(journal, result)
     if save_clouds:
-        import io
-
         buf = io.BytesIO()
         np.savez_compressed(buf, clouds=clouds, goal=np.asarray(spec.goal, np.float32))
         atomic_write_bytes(npz_path, buf.getvalue())
@@ -176,7 +176,7 @@ def _head(spec: EpisodeSpec, cfg: RolloutConfig, policy_name: str) -> dict:
         "env_seed": spec.env_seed,
         "policy_seed": spec.policy_seed,
         "goal_demo_actions": spec.goal_demo_actions,
-        "subgoals": None,
+        "subgoals": spec.subgoals,
         "projection": asdict(cfg.projection),
     }
 
