@@ -213,3 +213,32 @@ def test_the_keyboard_prompt_records_typed_pinches_and_undo_restores_the_clay(
     np.testing.assert_array_equal(ep.clouds, demos[0].clouds[:3])  # as if the stray pinch never happened
     printed = capsys.readouterr().out
     assert "keys: n = next pinch" in printed and "seven numbers" in printed
+
+
+def test_a_dry_run_prints_and_records_the_pose_sequence_and_moves_nothing(tiny_policy, tmp_path, capsys):
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        args = ["run", "--robot", "sim", "--policy", str(tiny_policy), "--goal", "9", "--dry-run"]
+        args += [
+            "--max-actions",
+            "2",
+            "--out",
+            str(tmp_path / "dry"),
+            "--goal-cache",
+            str(tmp_path / "goals"),
+        ]
+        assert main(args) == 0
+    finally:
+        torch.set_num_threads(threads)
+    printed = capsys.readouterr().out
+    rec = json.loads((tmp_path / "dry" / "episodes" / "goal090mm_run0.json").read_text())
+    assert rec["dry_run"] and rec["robot"] == "sim (dry run)" and rec["n_actions"] == 2
+    for p in rec["pinches"]:
+        phases = [w["phase"] for w in p["waypoints"]]
+        assert phases[phases.index("travel") :][:3] == ["travel", "approach", "close"]
+        for w in p["waypoints"]:
+            assert f"{w['phase']:9s} {w['kind']:7s}" in printed
+    with np.load(tmp_path / "dry" / "episodes" / "goal090mm_run0.npz") as z:
+        assert all(np.array_equal(c, z["clouds"][0]) for c in z["clouds"])  # the clay never changed

@@ -8,9 +8,10 @@ drive it unchanged. The cloud comes from an injected :class:`~pinchbot.robot.sou
 ``step(action)``: the action is checked and its whole pinch planned first (:mod:`.safety`). A refused
 action moves nothing: the episode ends there (``truncated``), ``info["refused"]`` gives the reasons,
 and the refusal is journaled. Otherwise the robot runs the pinch, returns to the observation pose
-and the source observes the clay. Ctrl-C or a robot error during a pinch stops the robot (motion
-stopped, gripper opened), journals the interrupted step, and re-raises: the journal then holds every
-executed pinch, and ``reset(options={"resume": ...})`` continues from there.
+and the source observes the clay (a dry-run robot keeps the first observation: nothing moved).
+Ctrl-C or a robot error during a pinch stops the robot (motion stopped, gripper opened), journals
+the interrupted step, and re-raises: the journal then holds every executed pinch, and
+``reset(options={"resume": ...})`` continues from there.
 
 Reset options: ``height_m`` (the cylinder; the simulator makes it, on the rig a person places it),
 ``goal_cloud`` (N, 3) [m] or ``goal_diameter_m`` (a demonstrator goal, as ``PinchPot-v0``), and
@@ -139,7 +140,8 @@ class RealPinchEnv(gym.Env):
             self._journal(entry)
             raise
         t1 = time.perf_counter()
-        self._cloud = self._observe()
+        if not getattr(self.robot, "moves_nothing", False):  # a dry run: the clay is as observed
+            self._cloud = self._observe()
         t2 = time.perf_counter()
         a = np.asarray(decision.action, dtype=np.float64)
         gamma = float(np.clip(a[7], -1.0, 1.0))

@@ -129,7 +129,10 @@ class SimRobot(Robot):
 
 
 class DryRunRobot(Robot):
-    """Records the commanded segments and moves nothing; ``commanded`` holds them all in order."""
+    """Records the commanded segments and moves nothing; ``commanded`` holds them all in order.
+    The env observes the clay once (nothing can change it) and keeps that cloud."""
+
+    moves_nothing = True
 
     def __init__(self, inner: Robot):
         super().__init__(inner.config)
