@@ -12,7 +12,7 @@ import sys
 
 # Modules that contribute sub-commands, in the order they appear in --help.
 COMMAND_MODULES = (
-    "pinchbot.demo",
+    "pinchbot.pipeline.cli",
     "pinchbot.sim.cli",
     "pinchbot.data.cli",
     "pinchbot.models.cli",

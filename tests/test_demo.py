@@ -6,7 +6,7 @@ import json
 import shutil
 from pathlib import Path
 
-from pinchbot.demo import run_demo
+from pinchbot.pipeline.demo import run_demo
 
 
 def _mtimes(root):

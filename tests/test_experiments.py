@@ -2,7 +2,7 @@
 
 import pytest
 
-from pinchbot.eval.experiments import (
+from pinchbot.pipeline.budgets import (
     BUDGETS,
     TABLE1_VARIANTS,
     Variant,

@@ -1,10 +1,8 @@
-"""Sub-commands: ``metrics``, ``eval`` (closed-loop evaluation) and ``experiment`` (the paper's tables)."""
+"""Sub-commands: ``metrics`` and ``eval`` (closed-loop evaluation on held-out goals)."""
 
 from __future__ import annotations
 
 import json
-
-EXPERIMENTS = ("table1", "table2", "table3", "fig-shapes", "fig-tsne")
 
 
 def register(sub) -> None:
@@ -61,29 +59,6 @@ def register(sub) -> None:
     )
     e.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     e.set_defaults(func=_eval)
-
-    x = sub.add_parser(
-        "experiment",
-        help="reproduce a table or figure of the paper in simulation (trains what it needs, resumable)",
-        description="NAME: table1 (encoder x {binary, progress, sub-goal} x goals 8/10/12), "
-        "table2 (# actions), "
-        "table3 (10 cm ablation: pre-training, no pre-training, no collision projection, regression), "
-        "fig-shapes (final shapes), fig-tsne (T-SNE of demonstration embeddings). Everything (data, "
-        "pre-trained encoders, policies, evaluations) is cached under OUT and reused by later runs and by "
-        "the other experiments. --budget small fits a 2-core CPU (<= 45 min per experiment); paper is "
-        "the full protocol for a GPU.",
-    )
-    x.add_argument("name", choices=EXPERIMENTS)
-    x.add_argument("--out", required=True, help="experiment folder (shared by all experiments)")
-    x.add_argument(
-        "--budget",
-        default="small",
-        choices=("small", "paper", "tiny"),
-        help="small (CPU, default), paper (GPU), tiny (smoke test)",
-    )
-    x.add_argument("--workers", type=int, default=None, help="evaluation workers (default: the budget's)")
-    x.add_argument("--device", default=None, help="training device (default: the budget's)")
-    x.set_defaults(func=_experiment)
 
 
 def _metrics(args) -> int:
@@ -143,13 +118,4 @@ def _eval(args) -> int:
             print(f"figure: {path}")
     print(eval_summary(args.out).markdown())
     print(f"results: {Path(args.out) / 'summary.md'}")
-    return 0
-
-
-def _experiment(args) -> int:
-    from pinchbot.eval.experiments import run_experiment
-
-    paths = run_experiment(args.name, args.out, budget=args.budget, workers=args.workers, device=args.device)
-    for p in paths:
-        print(p)
     return 0

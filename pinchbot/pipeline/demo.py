@@ -11,48 +11,31 @@ Stages (each cached in ``--out``, so an interrupted demo resumes where it stoppe
    the same goals;
 5. print the result table and write ``report.md`` with figures.
 
-It reuses the experiment machinery of ``pinchbot.eval.experiments``: the same cache layout, so
+It reuses the experiment machinery of ``pinchbot.pipeline.experiments``: the same cache layout, so
 ``pinchbot experiment ... --out DIR`` can continue from a demo's folder.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
+
+from pinchbot.config import read_yaml_source
+from pinchbot.pipeline.budgets import BUDGETS, Budget, Variant
+from pinchbot.pipeline.demo_report import write_report
+from pinchbot.pipeline.experiments import Experiment
 
 DEMO_GOALS_CM = (8.0, 10.0, 12.0)
 
 
 def _pretrain_preset(name: str = "pretrain-cpu-small") -> tuple:
     """The pre-training preset's fields (but the encoder and steps, which the budget sets)."""
-    from pinchbot.config import read_yaml_source
-
     return tuple((k, v) for k, v in read_yaml_source(name).items() if k not in ("encoder", "steps"))
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "demo",
-        help="end-to-end demo: demonstrations, pre-training, policy, closed-loop evaluation, report",
-        description="Collect demonstrations in the clay simulator, pre-train an encoder, train a cpu-small "
-        "goal-conditioned diffusion policy, evaluate it closed-loop on unseen 8/10/12 cm goals with "
-        "collision projection, and write a report. About 20 minutes on 2 cores (--quick: 3 minutes, "
-        "a smoke run of every stage). Run it again to reuse what finished.",
-    )
-    p.add_argument("--out", default="demo_out", help="output folder (default ./demo_out)")
-    p.add_argument("--quick", action="store_true", help="smoke run of every stage (about 3 minutes)")
-    p.add_argument(
-        "--workers", type=int, default=None, help="evaluation processes (default 2; 1 with --quick)"
-    )
-    p.set_defaults(func=_demo)
 
 
 def demo_budget(quick: bool):
     """The demo's sizes; ``--quick`` is the experiments' ``tiny`` smoke budget."""
-    from dataclasses import replace
-
-    from pinchbot.eval.experiments import BUDGETS, Budget
-
     if quick:
         return replace(BUDGETS["tiny"], name="demo-quick")
     return Budget(
@@ -90,8 +73,6 @@ def _fmt(seconds: float) -> str:
 
 def run_demo(out: str | Path, quick: bool = False, workers: int | None = None) -> dict:
     """Run (or resume) the demo in ``out``; returns the summary dict written to ``summary.json``."""
-    from pinchbot.eval.experiments import Experiment, Variant
-
     budget = demo_budget(quick)
     exp = Experiment(Path(out), budget, workers=workers)
     variant = Variant("pointnet")
@@ -116,19 +97,7 @@ def run_demo(out: str | Path, quick: bool = False, workers: int | None = None) -
     demo_eval = exp.demonstrator_row().eval_dir
     clock.stop("evaluation")
     clock.start("report")
-    from pinchbot.eval.demo_report import write_report
-
     summary = write_report(exp.out, policy_eval, demo_eval, budget.goals_cm)
     clock.stop("report")
     print(f"\nfinished in {_fmt(time.time() - clock.t0)}")
     return summary
-
-
-def _demo(args) -> int:
-    summary = run_demo(args.out, args.quick, args.workers)
-    print(summary["table_markdown"])
-    print(summary["verdict"])
-    print(f"report: {summary['report']}")
-    for p in summary["figures"]:
-        print(f"figure: {p}")
-    return 0

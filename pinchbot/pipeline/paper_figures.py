@@ -5,9 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from sklearn.manifold import TSNE
 
+from pinchbot.data.augmentation import rotate_episode, rotation_angles_deg
+from pinchbot.data.store import read_episodes
 from pinchbot.eval.plots import plot_final_shapes, plot_metric_curves, plot_tsne
 from pinchbot.eval.tables import load_episodes
+from pinchbot.metrics import bowl_diameter_mm
+from pinchbot.pipeline.budgets import ENCODER_LABELS, ENCODERS, TABLE1_VARIANTS, Variant
+from pinchbot.policy.loading import load_policy
 
 
 def _first_run_npz(eval_dir: Path, goal_cm: float) -> Path | None:
@@ -55,9 +61,6 @@ def augmented_demo_clouds(demos_path: Path, rotation_step_deg: float, max_points
     Returns clouds (M, N, 3) [m], the final diameter [mm] of each cloud's trajectory and its progress
     t / T in [0, 1].
     """
-    from pinchbot.data.augmentation import rotate_episode, rotation_angles_deg
-    from pinchbot.data.store import read_episodes
-    from pinchbot.metrics import bowl_diameter_mm
 
     eps = read_episodes(demos_path)
     angles = rotation_angles_deg(rotation_step_deg)
@@ -81,10 +84,6 @@ def augmented_demo_clouds(demos_path: Path, rotation_step_deg: float, max_points
 
 def tsne_figure(exp) -> Path:
     """T-SNE of each Table I policy's embeddings of the augmented demonstrations (Fig. 6)."""
-    from sklearn.manifold import TSNE
-
-    import pinchbot
-    from pinchbot.eval.experiments import ENCODER_LABELS, ENCODERS, TABLE1_VARIANTS, Variant
 
     b = exp.budget
     clouds, diam, prog = augmented_demo_clouds(exp.demos(), b.tsne_rotation_step_deg, b.tsne_max_points)
@@ -92,7 +91,7 @@ def tsne_figure(exp) -> Path:
     for enc in ENCODERS:
         for label, switches in TABLE1_VARIANTS:
             run = exp.policy(Variant(enc, **switches))
-            emb = pinchbot.load_policy(run, device="cpu", seed=0).embed(clouds)
+            emb = load_policy(run, device="cpu", seed=0).embed(clouds)
             xy = TSNE(
                 n_components=2, perplexity=min(30.0, max(2.0, (len(emb) - 1) / 3)), init="pca", random_state=0
             ).fit_transform(emb)

@@ -12,8 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from pinchbot.eval.plots import plot_filmstrip, plot_metric_curves
 from pinchbot.eval.tables import load_episodes
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
+from pinchbot.sim.render import render_comparison
 from pinchbot.utils.io import atomic_write_json, atomic_write_text
 
 
@@ -103,9 +105,6 @@ def verdict(s: dict) -> str:
 
 def write_report(out: Path, policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
     """Write ``out/report.md`` (+ figures, ``summary.json``); returns the summary with paths."""
-    from pinchbot.eval.plots import plot_filmstrip, plot_metric_curves
-    from pinchbot.sim.render import render_comparison
-
     out = Path(out)
     fig_dir = out / "figures"
     s = summarise(Path(policy_eval), Path(demo_eval), goals_cm)

@@ -1,0 +1,66 @@
+"""Sub-commands of the paper pipeline: ``demo`` (end to end) and ``experiment`` (one table or figure)."""
+
+from __future__ import annotations
+
+EXPERIMENTS = ("table1", "table2", "table3", "fig-shapes", "fig-tsne")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="end-to-end demo: demonstrations, pre-training, policy, closed-loop evaluation, report",
+        description="Collect demonstrations in the clay simulator, pre-train an encoder, train a cpu-small "
+        "goal-conditioned diffusion policy, evaluate it closed-loop on unseen 8/10/12 cm goals with "
+        "collision projection, and write a report. About 20 minutes on 2 cores (--quick: 3 minutes, "
+        "a smoke run of every stage). Run it again to reuse what finished.",
+    )
+    p.add_argument("--out", default="demo_out", help="output folder (default ./demo_out)")
+    p.add_argument("--quick", action="store_true", help="smoke run of every stage (about 3 minutes)")
+    p.add_argument(
+        "--workers", type=int, default=None, help="evaluation processes (default 2; 1 with --quick)"
+    )
+    p.set_defaults(func=_demo)
+
+    x = sub.add_parser(
+        "experiment",
+        help="reproduce a table or figure of the paper in simulation (trains what it needs, resumable)",
+        description="NAME: table1 (encoder x {binary, progress, sub-goal} x goals 8/10/12), "
+        "table2 (# actions), "
+        "table3 (10 cm ablation: pre-training, no pre-training, no collision projection, regression), "
+        "fig-shapes (final shapes), fig-tsne (T-SNE of demonstration embeddings). Everything (data, "
+        "pre-trained encoders, policies, evaluations) is cached under OUT and reused by later runs and by "
+        "the other experiments. --budget small fits a 2-core CPU (<= 45 min per experiment); paper is "
+        "the full protocol for a GPU.",
+    )
+    x.add_argument("name", choices=EXPERIMENTS)
+    x.add_argument("--out", required=True, help="experiment folder (shared by all experiments)")
+    x.add_argument(
+        "--budget",
+        default="small",
+        choices=("small", "paper", "tiny"),
+        help="small (CPU, default), paper (GPU), tiny (smoke test)",
+    )
+    x.add_argument("--workers", type=int, default=None, help="evaluation workers (default: the budget's)")
+    x.add_argument("--device", default=None, help="training device (default: the budget's)")
+    x.set_defaults(func=_experiment)
+
+
+def _demo(args) -> int:
+    from pinchbot.pipeline.demo import run_demo
+
+    summary = run_demo(args.out, args.quick, args.workers)
+    print(summary["table_markdown"])
+    print(summary["verdict"])
+    print(f"report: {summary['report']}")
+    for p in summary["figures"]:
+        print(f"figure: {p}")
+    return 0
+
+
+def _experiment(args) -> int:
+    from pinchbot.pipeline.experiments import run_experiment
+
+    paths = run_experiment(args.name, args.out, budget=args.budget, workers=args.workers, device=args.device)
+    for p in paths:
+        print(p)
+    return 0
