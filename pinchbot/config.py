@@ -15,6 +15,8 @@ from typing import Any, TypeVar
 
 import yaml
 
+from pinchbot.utils.io import atomic_write_text
+
 PRESET_DIR = Path(__file__).parent / "configs"
 T = TypeVar("T")
 
@@ -116,7 +118,6 @@ def load_config(cls: type[T], source: str | Path | None = None, overrides: list[
 
 
 def save_config(cfg: Any, path: str | Path) -> None:
-    from pinchbot.utils.io import atomic_write_text
 
     atomic_write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
 

@@ -35,6 +35,11 @@ HOME_ACTION = np.array([0.6, 0.0, 0.165, 0.0, 0.0, 0.0, 0.04, -1.0], dtype=np.fl
 # Where the wrist camera looks down into the bowl after each pinch.
 OBSERVATION_POSITION_M = (0.625, 0.0, 0.325)
 
+# The task (paper Sec. III-A): initial clay cylinders of 5-8 cm height (constant volume), goal bowls of
+# 7-12 cm diameter. The demonstrations, the pre-training corpus and the evaluation goals draw from these.
+CYLINDER_HEIGHT_RANGE_M = (0.05, 0.08)
+BOWL_DIAMETER_RANGE_M = (0.07, 0.12)
+
 # Executable Rz window of the Franka wrist (wrist joint = 45 deg - Rz, limit ~ +-162 deg).
 RZ_WINDOW_DEG = (-117.0, 207.0)
 

@@ -25,6 +25,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from pinchbot.data.augmentation import rotate_actions_np, rotation_angles_deg
 from pinchbot.frames import (
     ACTION_FRAMES,
     HOME_ACTION,
@@ -229,7 +230,6 @@ def augmented_range(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-dimension (min, max) of ``actions`` (n, 7) [m, deg] and all their rotated copies, in the
     action frame."""
-    from pinchbot.data.augmentation import rotate_actions_np, rotation_angles_deg
 
     actions = np.asarray(actions, dtype=np.float64)
     lo, hi = np.full(PHYSICAL_ACTION_DIM, np.inf), np.full(PHYSICAL_ACTION_DIM, -np.inf)

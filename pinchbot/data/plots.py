@@ -8,6 +8,7 @@ import numpy as np
 
 from pinchbot.data.episode import Episode
 from pinchbot.frames import ACTION_NAMES, STAGE_CENTER_XY_M
+from pinchbot.utils.io import atomic_write_bytes
 
 
 def plot_episode(ep: Episode, out_png: str | Path, title: str = "", n_clouds: int = 4) -> Path:
@@ -17,8 +18,6 @@ def plot_episode(ep: Episode, out_png: str | Path, title: str = "", n_clouds: in
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from pinchbot.utils.io import atomic_write_bytes
 
     picks = np.unique(np.linspace(0, len(ep.clouds) - 1, max(2, n_clouds)).round().astype(int))
     fig = plt.figure(figsize=(3.2 * len(picks), 10))

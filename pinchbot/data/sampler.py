@@ -30,7 +30,7 @@ import numpy as np
 
 from pinchbot.config import check
 from pinchbot.data.augmentation import n_rotations, rotate_actions_torch, rotate_clouds_torch
-from pinchbot.data.normalizer import Normalizer
+from pinchbot.data.normalizer import Normalizer, augmented_range
 from pinchbot.frames import HOME_ACTION, STAGE_CENTER_XY_M
 
 
@@ -135,7 +135,6 @@ class TrainingSampler:
         self._j = torch.arange(1, self.cfg.n_subgoals + 1, device=self.device) * self.cfg.subgoal_step
 
     def _check_augmented_range(self, actions: np.ndarray) -> None:
-        from pinchbot.data.normalizer import augmented_range
 
         n = self.normalizer
         lo, hi = augmented_range(actions, self.cfg.rotation_step_deg, n.action_frame)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from pinchbot.data.episode import Episode
+from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.utils.io import atomic_write_bytes
 
 EVAL_SEED_BASE = 10_000
@@ -86,7 +87,6 @@ def demonstration(
                     goal_diameter_m=float(z["diameter_m"]),
                     seed=int(z["seed"]),
                 )
-    from pinchbot.sim.demonstrator import demonstrate
 
     ep = demonstrate(height_m=height_m, diameter_m=diameter_cm / 100.0, seed=seed)
     if path is not None:

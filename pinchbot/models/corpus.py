@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M
+from pinchbot.sim import demonstrator
 from pinchbot.utils.io import atomic_write_bytes
 
 DENSE_POINTS = 4096
@@ -200,15 +202,11 @@ def clay_shapes(n: int, seed: int, dense_points: int = DENSE_POINTS) -> list[Sha
     """``n`` clay states from the simulator: states along scripted demonstrations (random cylinder
     height 5-8 cm, bowl diameter 7-12 cm), from the cylinder to the finished bowl, at their own size.
 
-    Empty (with a warning saying why) if ``pinchbot.sim`` is not importable or fails. Cached on disk
+    Empty (with a warning saying why) if the simulator fails. Cached on disk
     (``$PINCHBOT_CACHE_DIR``, default ``~/.cache/pinchbot``) keyed by the arguments and the simulator's
     source, because a demonstration takes seconds.
     """
     if n <= 0:
-        return []
-    try:
-        from pinchbot.sim import demonstrator
-    except ImportError:
         return []
     cache = _cache_path(n, seed, dense_points, Path(demonstrator.__file__).parent)
     if cache.exists():
@@ -219,8 +217,8 @@ def clay_shapes(n: int, seed: int, dense_points: int = DENSE_POINTS) -> list[Sha
     try:
         while len(states) < 2 * n:
             ep = demonstrator.demonstrate(
-                height_m=float(rng.uniform(0.05, 0.08)),
-                diameter_m=float(rng.uniform(0.07, 0.12)),
+                height_m=float(rng.uniform(*CYLINDER_HEIGHT_RANGE_M)),
+                diameter_m=float(rng.uniform(*BOWL_DIAMETER_RANGE_M)),
                 seed=int(rng.integers(2**31)),
                 n_points=dense_points,
             )

@@ -22,6 +22,10 @@ from pathlib import Path
 from torch import nn
 
 from pinchbot.config import check
+from pinchbot.models.pointbert import PointBERT
+from pinchbot.models.pointnet import DP3PointNet
+from pinchbot.utils.checkpoint import load_state_dict_checked, load_weights, save_weights
+from pinchbot.utils.io import atomic_write_json
 
 ENCODER_NAMES = ("pointnet", "pointbert")
 PRESETS = {
@@ -137,10 +141,7 @@ class EncoderConfig:
 def build_encoder(cfg: EncoderConfig) -> nn.Module:
     """-> nn.Module with ``forward(points (B, N, 3)) -> (B, out_dim)`` and attribute ``out_dim``."""
     if cfg.name == "pointnet":
-        from pinchbot.models.pointnet import DP3PointNet
-
         return DP3PointNet((cfg.pointnet_dim1, cfg.pointnet_dim2, cfg.pointnet_dim3), cfg.pointnet_out_dim)
-    from pinchbot.models.pointbert import PointBERT
 
     return PointBERT(
         trans_dim=cfg.trans_dim,
@@ -183,8 +184,6 @@ def save_encoder(
     encoder: nn.Module, cfg: EncoderConfig, out_dir: str | Path, meta: dict | None = None
 ) -> None:
     """Write ``encoder.safetensors`` + ``encoder.json`` (the EncoderConfig) into ``out_dir``, atomically."""
-    from pinchbot.utils.checkpoint import save_weights
-    from pinchbot.utils.io import atomic_write_json
 
     out_dir = Path(out_dir)
     save_weights(out_dir / ENCODER_WEIGHTS, encoder.state_dict(), {"encoder": asdict(cfg), **(meta or {})})
@@ -214,7 +213,6 @@ def load_pretrained_encoder(encoder: nn.Module, path_or_dir: str | Path, cfg: En
     policy, or another trans_dim), then any missing / unexpected / mis-shaped weight. Returns the
     checkpoint's metadata.
     """
-    from pinchbot.utils.checkpoint import load_state_dict_checked, load_weights
 
     path = Path(path_or_dir)
     weights = path / ENCODER_WEIGHTS if path.is_dir() else path

@@ -36,6 +36,7 @@ from pinchbot.control.rollout import RolloutConfig
 from pinchbot.data.store import write_episodes
 from pinchbot.eval.runner import EvalConfig, evaluate
 from pinchbot.eval.tables import TableRow, ablation_table, actions_table, results_table
+from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M
 from pinchbot.models.encoders import EncoderConfig
 from pinchbot.models.pretrain import PretrainConfig, pretrain
 from pinchbot.pipeline.budgets import BUDGETS, Budget, Variant, table1_spec, table3_spec, variant_overrides
@@ -70,8 +71,8 @@ class Experiment:
             return path
         b = self.budget
         rng = np.random.default_rng(0)
-        diameters = np.linspace(0.07, 0.12, b.n_demos) if b.n_demos > 1 else np.array([0.10])
-        heights = rng.uniform(0.05, 0.08, b.n_demos)
+        diameters = np.linspace(*BOWL_DIAMETER_RANGE_M, b.n_demos) if b.n_demos > 1 else np.array([0.10])
+        heights = rng.uniform(*CYLINDER_HEIGHT_RANGE_M, b.n_demos)
         self.say(f"collecting {b.n_demos} demonstrations (seeds 0..{b.n_demos - 1})")
         eps = [
             demonstrate(height_m=float(h), diameter_m=float(d), seed=i)

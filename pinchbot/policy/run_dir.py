@@ -22,6 +22,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from pinchbot.utils.checkpoint import load_weights, save_weights
+from pinchbot.utils.io import atomic_directory, atomic_write_bytes, atomic_write_json
+
 CONFIG = "config.yaml"
 NORMALIZER = "normalizer.json"
 MODEL = "model.safetensors"
@@ -44,7 +47,6 @@ def read_run_info(run_dir: str | Path) -> dict | None:
 
 
 def write_run_info(run_dir: str | Path, info: dict) -> None:
-    from pinchbot.utils.io import atomic_write_json
 
     atomic_write_json(Path(run_dir) / RUN_INFO, info)
 
@@ -54,9 +56,6 @@ def save_checkpoint(run_dir: str | Path, raw: dict, ema: dict, state: dict, step
     import io
 
     import torch
-
-    from pinchbot.utils.checkpoint import save_weights
-    from pinchbot.utils.io import atomic_directory, atomic_write_bytes
 
     run_dir = Path(run_dir)
     buf = io.BytesIO()
@@ -74,8 +73,6 @@ def load_checkpoint(run_dir: str | Path) -> tuple[dict, dict, dict]:
     import pickle
 
     import torch
-
-    from pinchbot.utils.checkpoint import load_weights
 
     ckpt = Path(run_dir) / CHECKPOINT
     if not (ckpt / STATE).exists():
