@@ -37,7 +37,7 @@ def train_step_ms(preset: str, device, steps: int, episodes) -> tuple[float, Tra
     normalizer = Normalizer.fit(episodes, cfg.sampler.rotation_step_deg)
     sampler = TrainingSampler(episodes, normalizer, cfg.sampler, device=device)
     torch.manual_seed(0)
-    model = PolicyModel(cfg.policy, cfg.sampler).to(device).train()
+    model = PolicyModel(cfg.spec()).to(device).train()
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4, foreach=True)
     times = []
     for i in range(steps + 1):
@@ -61,8 +61,8 @@ def replan_ms(
         overrides += [f"policy.encoder.name={encoder[0]}", f"policy.encoder.preset={encoder[1]}"]
     cfg = load_config(TrainConfig, preset, overrides)
     torch.manual_seed(0)
-    model = PolicyModel(cfg.policy, cfg.sampler)
-    policy = PinchBotPolicy(model, Normalizer.fit([episode]), cfg.sampler, device=device, seed=0)
+    model = PolicyModel(cfg.spec())
+    policy = PinchBotPolicy(model, Normalizer.fit([episode]), device=device, seed=0)
     obs = {"point_cloud": episode.clouds[0], "agent_pos": HOME_ACTION, "goal": episode.clouds[-1]}
     policy.predict_chunk(obs)  # warm-up
     times = []

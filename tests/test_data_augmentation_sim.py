@@ -1,5 +1,6 @@
 """The augmented data are physically consistent: replaying a demonstration's rotated actions in the
-clay world reproduces the rotated states (paper Sec. III-D; MISSION.md bug 1 rotated clouds only)."""
+clay world reproduces the rotated states (paper Sec. III-D; docs/conventions.md [bugs] 1: the reference
+rotated clouds only)."""
 
 from __future__ import annotations
 

@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 from pinchbot.control.rollout import RolloutConfig
+from pinchbot.eval.eval_dir import load_episodes
 from pinchbot.eval.goals import EVAL_SEED_BASE, goal_specs
 from pinchbot.eval.runner import EvalConfig, evaluate
-from pinchbot.eval.tables import TableRow, load_episodes, results_table
+from pinchbot.eval.tables import TableRow, results_table
 
 CFG = EvalConfig(goals_cm=(8.0, 10.0), runs=1, heights_m=(0.06,), rollout=RolloutConfig(max_actions=40))
 VOLATILE = ("wall_time_s", "planning_time_s", "execution_time_s", "_file")
@@ -200,3 +201,24 @@ def test_a_trained_policy_gives_the_same_numbers_with_one_and_two_workers(tiny_p
     two = evaluate(tiny_policy, tmp_path / "w2", cfg(2), cache_dir=goal_cache, progress=False)
     assert all(r["n_actions"] >= 1 for r in one)
     assert _strip(one) == _strip(two)
+
+
+def test_a_policy_retrained_at_the_same_path_is_evaluated_afresh_and_the_old_results_kept(
+    tiny_policy, goal_cache, tmp_path
+):
+    run = tmp_path / "run"
+    shutil.copytree(tiny_policy, run)
+    cfg = EvalConfig(goals_cm=(10.0,), runs=1, heights_m=(0.06,), rollout=RolloutConfig(max_actions=2))
+    first = evaluate(run, tmp_path / "ev", cfg, cache_dir=goal_cache, progress=False)
+    # "Retrain": other weights at the same path (a perturbed copy of the EMA weights).
+    from pinchbot.policy import run_dir as rd
+    from pinchbot.utils.checkpoint import load_weights, save_weights
+
+    weights, meta = load_weights(run / rd.EMA)
+    save_weights(
+        run / rd.EMA, {k: v + 0.05 if v.is_floating_point() else v for k, v in weights.items()}, meta
+    )
+    again = evaluate(run, tmp_path / "ev", cfg, cache_dir=goal_cache, progress=False)
+    assert _strip(again[0]["steps"][0]["raw_action"]) != _strip(first[0]["steps"][0]["raw_action"])
+    kept = list((tmp_path / "ev" / "superseded").glob("*/episodes/goal100mm_run0.json"))
+    assert len(kept) == 1 and json.loads(kept[0].read_text())["final"] == first[0]["final"]

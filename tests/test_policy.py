@@ -34,7 +34,7 @@ def _setup(*overrides, n_points=96):
     episodes = [synthetic_episode(12, n_points, seed=s, diameter_m=d) for s, d in [(0, 0.08), (1, 0.12)]]
     normalizer = Normalizer.fit(episodes, cfg.sampler.rotation_step_deg)
     torch.manual_seed(0)
-    model = PolicyModel(cfg.policy, cfg.sampler).eval()
+    model = PolicyModel(cfg.spec()).eval()
     return cfg, episodes, normalizer, model
 
 
@@ -94,7 +94,7 @@ def test_subgoal_conditioning_is_previous_action_then_state_and_subgoals_weighte
 
 def test_select_action_hands_out_four_actions_of_a_chunk_then_replans():
     cfg, episodes, normalizer, model = _setup()
-    policy = PinchBotPolicy(model, normalizer, cfg.sampler, seed=5)
+    policy = PinchBotPolicy(model, normalizer, seed=5)
     obs = _obs(episodes[0])
     chunk = policy.predict_chunk(obs)
     assert chunk.shape == (16, 8)
@@ -108,7 +108,7 @@ def test_select_action_hands_out_four_actions_of_a_chunk_then_replans():
 
 def test_same_seed_gives_the_same_chunk_and_another_seed_another():
     cfg, episodes, normalizer, model = _setup()
-    policy = PinchBotPolicy(model, normalizer, cfg.sampler, seed=1)
+    policy = PinchBotPolicy(model, normalizer, seed=1)
     obs = _obs(episodes[1], t=3)
     a = policy.predict_chunk(obs)
     policy.reset(seed=1)
@@ -134,24 +134,24 @@ def test_diffusion_samples_stay_in_the_clipped_normalised_range_for_ddpm_and_ddi
 def test_large_observation_clouds_are_subsampled_deterministically_and_small_ones_rejected():
     cfg, episodes, normalizer, model = _setup(n_points=200)
     obs = _obs(episodes[0])
-    a = PinchBotPolicy(model, normalizer, cfg.sampler, seed=0).predict_chunk(obs)
-    b = PinchBotPolicy(model, normalizer, cfg.sampler, seed=0).predict_chunk(obs)
+    a = PinchBotPolicy(model, normalizer, seed=0).predict_chunk(obs)
+    b = PinchBotPolicy(model, normalizer, seed=0).predict_chunk(obs)
     np.testing.assert_array_equal(a, b)
-    policy = PinchBotPolicy(model, normalizer, cfg.sampler, seed=0)
+    policy = PinchBotPolicy(model, normalizer, seed=0)
     with pytest.raises(ValueError, match="has 50 points.*n_points=64"):
         policy.predict_chunk({**obs, "point_cloud": obs["point_cloud"][:50]})
 
 
 def test_observation_without_goal_or_subgoals_is_rejected_by_name():
     cfg, episodes, normalizer, model = _setup()
-    policy = PinchBotPolicy(model, normalizer, cfg.sampler)
+    policy = PinchBotPolicy(model, normalizer)
     obs = _obs(episodes[0])
     with pytest.raises(ValueError, match="missing 'goal'"):
         policy.select_action({k: v for k, v in obs.items() if k != "goal"})
     with pytest.raises(ValueError, match="agent_pos"):
         policy.select_action({**obs, "agent_pos": np.zeros(3)})
     cfg, episodes, normalizer, model = _setup("sampler.conditioning=subgoal")
-    policy = PinchBotPolicy(model, normalizer, cfg.sampler)
+    policy = PinchBotPolicy(model, normalizer)
     with pytest.raises(ValueError, match="missing 'subgoals'"):
         policy.select_action(obs)
     with pytest.raises(ValueError, match=r"subgoals must have shape \(2, N, 3\)"):
@@ -161,7 +161,7 @@ def test_observation_without_goal_or_subgoals_is_rejected_by_name():
 
 def test_embed_maps_metre_clouds_to_one_embedding_each():
     cfg, episodes, normalizer, model = _setup()
-    policy = PinchBotPolicy(model, normalizer, cfg.sampler)
+    policy = PinchBotPolicy(model, normalizer)
     emb = policy.embed(episodes[0].clouds[:5], batch_size=2)
     assert emb.shape == (5, cfg.policy.embed_dim) and emb.dtype == np.float32
     np.testing.assert_allclose(emb[3], policy.embed(episodes[0].clouds[3:4])[0], rtol=1e-5, atol=1e-6)

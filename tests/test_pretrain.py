@@ -169,10 +169,10 @@ def test_an_interrupted_run_resumes_to_the_same_weights_and_a_finished_run_is_no
     assert resumed["cd_mm_after"] == pytest.approx(full["cd_mm_after"], rel=1e-6)
     steps = [int(r["step"]) for r in csv.DictReader(open(tmp_path / "cut" / "log.csv"))]
     assert steps == [int(r["step"]) for r in csv.DictReader(open(tmp_path / "full" / "log.csv"))]
-    mtime = (tmp_path / "full" / "checkpoint.safetensors").stat().st_mtime_ns
+    mtime = (tmp_path / "full" / "checkpoint" / "state.safetensors").stat().st_mtime_ns
     assert pretrain(cfg, tmp_path / "full", progress=False) == full
-    assert (tmp_path / "full" / "checkpoint.safetensors").stat().st_mtime_ns == mtime
-    with pytest.raises(ValueError, match="lr: saved 0.001 vs now 0.01"):
+    assert (tmp_path / "full" / "checkpoint" / "state.safetensors").stat().st_mtime_ns == mtime
+    with pytest.raises(ValueError, match="lr: 0.001 -> 0.01"):
         pretrain(PretrainConfig(**{**cfg.__dict__, "lr": 0.01}), tmp_path / "full", progress=False)
 
 

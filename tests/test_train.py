@@ -178,7 +178,7 @@ def test_a_pickled_checkpoint_is_refused(tmp_path, episodes):
     with pytest.raises(ValueError, match="pickled"):
         load_policy(run)
     torch.save({"step": 1, "code": policy.model}, run / rd.CHECKPOINT / rd.STATE)
-    with pytest.raises(ValueError, match="refused"):
+    with pytest.raises(ValueError, match="pickled"):
         train_policy(cfg, episodes, run, progress=False)
 
 

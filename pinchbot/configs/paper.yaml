@@ -1,4 +1,4 @@
-# PinchBot at the paper's sizes (reference training code, MISSION.md):
+# PinchBot at the paper's sizes (reference training code, docs/conventions.md [method]):
 # PointBERT (12 layers, width 384, 64 groups of 32 points) + 3-layer head to 512,
 # conditional U-Net (256, 512, 1024), 2048 points, horizon 16, 4 executed actions,
 # DDPM 100 steps (squaredcos_cap_v2, epsilon, clipped), AdamW 1e-4 / 1e-6, cosine with 500 warm-up

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from pinchbot.config import check
+from pinchbot.config import check, from_dict
 from pinchbot.control.projection import ProjectionConfig, project_action
 from pinchbot.control.subgoals import SubgoalSchedule
 from pinchbot.frames import ACTION_DIM
@@ -57,7 +57,7 @@ class RolloutConfig:
             f"rollout.max_actions must be an integer >= 1, got {self.max_actions!r}",
         )
         if isinstance(self.projection, dict):
-            self.projection = ProjectionConfig(**self.projection)
+            self.projection = from_dict(ProjectionConfig, self.projection, "rollout.projection.")
 
 
 @dataclass
@@ -239,11 +239,18 @@ def rollout(
     )
 
 
-def score_episode(clouds, actions, goal, emd_every_step: bool = False) -> RolloutResult:
+def score_episode(
+    clouds,
+    actions,
+    goal,
+    emd_every_step: bool = False,
+    gamma_threshold: float = RolloutConfig.gamma_threshold,
+) -> RolloutResult:
     """Score a recorded trajectory (e.g. the demonstrator's own run) like a rollout.
 
     clouds: (T+1, N, 3) [m]; actions: (T, 7) or (T, 8) executed actions (binary gamma is added to 7-D
-    ones); goal: (N, 3) [m]. Nothing is projected; planning and execution times are 0.
+    ones); goal: (N, 3) [m]. Nothing is projected; planning and execution times are 0. The episode
+    "stopped by gamma" when its last action's gamma exceeds ``gamma_threshold`` (the loop's rule).
     """
     clouds = np.asarray(clouds, dtype=np.float32)
     acts = ReplayPolicy(actions).actions
@@ -271,7 +278,7 @@ def score_episode(clouds, actions, goal, emd_every_step: bool = False) -> Rollou
         steps=steps,
         initial=compare_clouds(clouds[0], goal, with_emd=emd_every_step),
         final=compare_clouds(clouds[-1], goal, with_emd=True),
-        stop_reason=STOP_GAMMA if acts[-1, 7] > 0.95 else STOP_CAP,
+        stop_reason=STOP_GAMMA if acts[-1, 7] > gamma_threshold else STOP_CAP,
         goal=goal,
         clouds=clouds,
     )

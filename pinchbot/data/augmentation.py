@@ -4,7 +4,7 @@ A rotation by ``angle`` [deg] (counter-clockwise seen from above, the same sense
 whole scene: cloud points and the action's x, y rotate about the stage centre ``STAGE_CENTER_XY_M``;
 ``Rz += angle`` then ``wrap_rz_deg`` into the executable window; z, Rx, Ry and d are unchanged (the
 yaw is applied last in the 'xyz' convention, so this is the exact rotated tool pose). The reference
-rotated only the clouds (MISSION.md bug 1); here clouds and actions always rotate together.
+rotated only the clouds (docs/conventions.md [bugs] 1); here clouds and actions always rotate together.
 
 Caveat: ``wrap_rz_deg`` clips Rz values that land in the unreachable gap (207, 243) deg to the
 nearest window edge, so an action rotated into the gap is not exactly the rotated action; this is

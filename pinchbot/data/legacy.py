@@ -8,8 +8,8 @@ Angle conventions are applied exactly as the reference's loader does (its ``_fix
 run once on every raw action file before normalising): first the Rz sequence
 (``frames.reference_rz_window``), then ONE Rx step (``frames.reference_rx_step``: Rx < -45 -> +360,
 else Rx > 45 -> -360). The step is applied once, to the raw files only: it is not idempotent (a raw
-Rx of -310.7 deg becomes 49.3 deg, the top of the real range quoted in MISSION.md, and applying the
-step again would send it back), so stored episodes already hold the converted values.
+Rx of -310.7 deg becomes 49.3 deg, the top of the real range quoted in docs/conventions.md [action],
+and applying the step again would send it back), so stored episodes already hold the converted values.
 
 Optional ``TrajectoryK/pinchbot_meta.json`` (written by ``export_legacy``, not part of the public
 layout) carries initial height, goal diameter, seed and source; without it the height is estimated

@@ -14,7 +14,7 @@ A sample is one (episode, t) pair, t = 0 .. T-1 (the state before action t). Wit
   Gamma (column 7) is the gamma of the action whose index is used, so
   ``binary``: +1 on the episode's last action (index T-1) and -1 on every other real action; the
   padding repeats the last action *including its +1* (the policy keeps saying "stop" after the end).
-  Among the real actions of an episode +1 appears exactly once (MISSION.md bug 2 put it at the end
+  Among the real actions of an episode +1 appears exactly once (docs/conventions.md [bugs] 2 put it at the end
   of every window). ``progress``: linspace(-1, 1, T)[index] (+1 for a one-action episode).
 
 Everything is normalised (``Normalizer``) and float32. The rotation (angle = k * rotation_step_deg,

@@ -2,8 +2,8 @@
 
 Clouds are points on a shape that morphs from a clay cylinder (given height, constant volume) into
 an open bowl of the given diameter around the stage centre; actions are pinches around the wall in
-the ranges of the real demonstrations (MISSION.md). Deterministic for a seed. Not a simulator: use
-``pinchbot.sim`` for physically meaningful data.
+the ranges of the real demonstrations (docs/conventions.md [action]). Deterministic for a seed. Not a
+simulator: use ``pinchbot.sim`` for physically meaningful data.
 """
 
 from __future__ import annotations

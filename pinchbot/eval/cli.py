@@ -20,10 +20,12 @@ def register(sub) -> None:
         "eval",
         help="closed-loop evaluation of a policy on held-out goals (resumable)",
         description="Run a trained policy closed-loop in the simulator on goal bowls made by the "
-        "demonstrator "
-        "with held-out seeds (>= 17000), with collision projection unless --no-projection. Writes one JSON "
-        "(+ .npz of clouds) per episode under OUT/episodes, a summary table (summary.md / .csv) and figures. "
-        "Run the same command again to resume an interrupted evaluation.",
+        "demonstrator with held-out seeds (>= 17000), with collision projection unless --no-projection. "
+        "Writes one JSON (+ .npz of clouds) per episode under OUT/episodes, a summary table "
+        "(summary.md / .csv) and figures. Run the same command again to resume an interrupted "
+        "evaluation; a retrained policy at the same path is not mixed with the old results. Settings are "
+        "an EvalConfig (pinchbot.eval.runner): --config FILE.yaml and trailing key=value overrides "
+        "(e.g. rollout.projection.margin_m=0.01) set any field; the flags below are shortcuts.",
     )
     e.add_argument(
         "--policy",
@@ -31,33 +33,33 @@ def register(sub) -> None:
         help="training run directory, or 'demonstrator' (the demonstrator's own result on each goal)",
     )
     e.add_argument("--out", required=True, help="output folder")
-    e.add_argument(
-        "--goals", default="8,10,12", help="goal diameters in cm, comma-separated (default 8,10,12)"
-    )
-    e.add_argument("--runs", type=int, default=3, help="episodes per goal (default 3)")
+    e.add_argument("--config", default=None, help="a YAML file of EvalConfig fields (default: the defaults)")
+    e.add_argument("--goals", default=None, help="goal diameters in cm, comma-separated (default 8,10,12)")
+    e.add_argument("--runs", type=int, default=None, help="episodes per goal (default 3)")
     e.add_argument(
         "--heights",
-        default="0.055,0.065,0.075",
+        default=None,
         help="initial cylinder heights in m; run r uses the (r mod len)-th (default 0.055,0.065,0.075)",
     )
-    e.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    e.add_argument("--workers", type=int, default=None, help="parallel worker processes (default 1)")
     e.add_argument("--no-projection", action="store_true", help="execute the raw policy actions")
     e.add_argument("--margin-mm", type=float, default=None, help="projection margin in mm (default 15)")
     e.add_argument(
         "--start-step", type=int, default=None, help="first action index that may be projected (default 2)"
     )
-    e.add_argument("--max-actions", type=int, default=100, help="action cap per episode (default 100)")
+    e.add_argument("--max-actions", type=int, default=None, help="action cap per episode (default 100)")
     e.add_argument(
-        "--gamma-threshold", type=float, default=0.95, help="stop when gamma exceeds this (default 0.95)"
+        "--gamma-threshold", type=float, default=None, help="stop when gamma exceeds this (default 0.95)"
     )
     e.add_argument("--emd-every-step", action="store_true", help="also compute EMD after every action (slow)")
-    e.add_argument("--device", default="cpu", help="torch device for the policy (default cpu)")
+    e.add_argument("--device", default=None, help="torch device for the policy (default cpu)")
     e.add_argument(
         "--goal-cache",
         default=None,
         help="folder caching the goal demonstrations (default OUT/goals); share it between evaluations",
     )
     e.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    e.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="EvalConfig overrides")
     e.set_defaults(func=_eval)
 
 
@@ -74,46 +76,53 @@ def _metrics(args) -> int:
     return 0
 
 
-def _floats(text: str, what: str) -> tuple:
+def _floats(text: str, what: str) -> list:
     try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
+        values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ValueError(f"{what} must be comma-separated numbers, got {text!r}") from None
+    if not values:
+        raise ValueError(f"{what} must name at least one number, got {text!r}")
+    return values
+
+
+def eval_overrides(args) -> list[str]:
+    """The ``key=value`` overrides of an EvalConfig that the shortcut flags stand for."""
+    out = []
+    if args.goals is not None:
+        out.append(f"goals_cm={_floats(args.goals, '--goals')}")
+    if args.heights is not None:
+        out.append(f"heights_m={_floats(args.heights, '--heights')}")
+    for flag, key in (
+        ("runs", "runs"),
+        ("workers", "workers"),
+        ("device", "device"),
+        ("max_actions", "rollout.max_actions"),
+        ("gamma_threshold", "rollout.gamma_threshold"),
+        ("start_step", "rollout.projection.start_step"),
+    ):
+        if getattr(args, flag) is not None:
+            out.append(f"{key}={getattr(args, flag)}")
+    if args.margin_mm is not None:
+        out.append(f"rollout.projection.margin_m={args.margin_mm / 1000.0}")
+    if args.no_projection:
+        out.append("rollout.projection.enabled=false")
+    if args.emd_every_step:
+        out.append("rollout.emd_every_step=true")
+    return out + list(args.overrides)
 
 
 def _eval(args) -> int:
     from pathlib import Path
 
-    from pinchbot.control.projection import ProjectionConfig
-    from pinchbot.control.rollout import RolloutConfig
-    from pinchbot.eval.runner import DEMONSTRATOR, EvalConfig, evaluate
+    from pinchbot.config import load_config
+    from pinchbot.eval.plots import eval_figures
+    from pinchbot.eval.runner import EvalConfig, evaluate
     from pinchbot.eval.tables import eval_summary
 
-    if args.policy != DEMONSTRATOR and not Path(args.policy).is_dir():
-        raise FileNotFoundError(f"--policy {args.policy}: no such training run directory")
-    proj = ProjectionConfig(enabled=not args.no_projection)
-    if args.margin_mm is not None:
-        proj.margin_m = args.margin_mm / 1000.0
-    if args.start_step is not None:
-        proj.start_step = args.start_step
-    proj.__post_init__()
-    cfg = EvalConfig(
-        goals_cm=_floats(args.goals, "--goals"),
-        runs=args.runs,
-        heights_m=_floats(args.heights, "--heights"),
-        workers=args.workers,
-        device=args.device,
-        rollout=RolloutConfig(
-            gamma_threshold=args.gamma_threshold,
-            max_actions=args.max_actions,
-            emd_every_step=args.emd_every_step,
-            projection=proj,
-        ),
-    )
+    cfg = load_config(EvalConfig, args.config, eval_overrides(args))
     evaluate(args.policy, args.out, cfg, cache_dir=args.goal_cache)
     if not args.no_figures:
-        from pinchbot.eval.plots import eval_figures
-
         for path in eval_figures(args.out):
             print(f"figure: {path}")
     print(eval_summary(args.out).markdown())

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pinchbot.eval.tables import load_episodes
+from pinchbot.eval.eval_dir import clouds_path, load_episodes
 from pinchbot.metrics import bowl_axis_xy
 from pinchbot.utils.io import atomic_save_figure
 
@@ -174,17 +174,17 @@ def eval_figures(eval_dir: str | Path) -> list[Path]:
     out = [_curves_per_goal(eval_dir, goals, fig_dir / "curves.png")]
     grid = {}
     for r in sorted(recs, key=lambda r: (r["goal_cm"], r["run"])):
-        npz = eval_dir / "episodes" / r["clouds_file"] if r.get("clouds_file") else None
+        npz = clouds_path(eval_dir, r)
         grid[(f"run {r['run']}", f"{r['goal_cm']:g} cm goal")] = npz
     out.append(plot_final_shapes(grid, fig_dir / "shapes.png", title=f"Final shapes: {eval_dir.name}"))
     for g in goals:
         first = min((r for r in recs if float(r["goal_cm"]) == g), key=lambda r: r["run"])
-        if first.get("clouds_file"):
-            npz = eval_dir / "episodes" / first["clouds_file"]
+        npz = clouds_path(eval_dir, first)
+        if npz is not None:
             out.append(
                 plot_filmstrip(
                     npz,
-                    fig_dir / f"filmstrip_{Path(first['clouds_file']).stem}.png",
+                    fig_dir / f"filmstrip_{npz.stem}.png",
                     title=f"{g:g} cm goal, run {first['run']}: {first['n_actions']} actions, "
                     f"final CD {first['final']['cd_mm']:.1f} mm",
                 )

@@ -6,40 +6,40 @@ writes, per episode, ``episodes/<goal>_run<r>.json`` (metrics, raw and executed 
 CD / diameter, n actions, seeds) and ``episodes/<goal>_run<r>.npz`` (observed clouds and the goal).
 The JSON is written last and atomically, so it marks a finished episode: a killed evaluation, run
 again with the same arguments, skips every episode whose JSON exists and redoes only the rest.
-``eval.json`` records what was evaluated; reusing a folder for a different policy or different loop
-settings is refused, while more goals or runs may be added to it later.
-``summary.md`` / ``summary.csv`` (mean and std per goal) are rebuilt from the episode files.
+``eval.json`` records what was evaluated, keyed on what determines the result (a hash of the
+policy's weights, config and normaliser, and the loop settings), not on paths: reusing a folder for a
+retrained policy or other settings is refused, while more goals or runs may be added to it later.
+``summary.md`` / ``summary.csv`` (mean and std per goal) are rebuilt from the episode files. The
+folder layout is :mod:`pinchbot.eval.eval_dir`'s.
 
-``policy`` is a training run directory (loaded with ``pinchbot.load_policy``), the string
-``"demonstrator"`` (the scripted demonstrator's own run towards each goal, with another seed, scored
-like a rollout: the reference the policies are compared with), or a
-picklable zero-argument factory returning a policy object.
+``policy`` is anything :func:`pinchbot.eval.sources.episode_source` takes: a training run directory,
+the string ``"demonstrator"`` (the scripted demonstrator's own run towards each goal, with another
+seed, scored like a rollout: the reference the policies are compared with), or a picklable
+zero-argument factory returning a policy object.
 """
 
 from __future__ import annotations
 
-import io
 import json
+import multiprocessing as mp
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
+import torch
+from tqdm import tqdm
 
-from pinchbot.config import check
-from pinchbot.control.rollout import RolloutConfig, rollout, score_episode
-from pinchbot.control.subgoals import SubgoalSchedule
-from pinchbot.eval.goals import (
-    DEMONSTRATOR_OFFSET,
-    EVAL_SEED_BASE,
-    GoalSpec,
-    demonstration,
-    goal_episode,
-    goal_specs,
-)
-from pinchbot.utils.io import atomic_write_bytes, atomic_write_json
+from pinchbot.config import check, from_dict
+from pinchbot.control.rollout import RolloutConfig
+from pinchbot.eval import eval_dir as ed
+from pinchbot.eval.goals import EVAL_SEED_BASE, GoalSpec, goal_episode, goal_specs
+from pinchbot.eval.sources import DEMONSTRATOR, episode_source
+from pinchbot.eval.tables import write_eval_summary
+from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M
+from pinchbot.sim.env import PinchPotEnv
 
-DEMONSTRATOR = "demonstrator"
+__all__ = ["DEMONSTRATOR", "EvalConfig", "evaluate", "make_env", "run_episode"]
 
 
 @dataclass
@@ -69,27 +69,31 @@ class EvalConfig:
         self.goals_cm = tuple(float(g) for g in self.goals_cm)
         self.heights_m = tuple(float(h) for h in self.heights_m)
         check(len(self.goals_cm) > 0, "eval.goals_cm must name at least one goal diameter")
+        lo, hi = (100 * d for d in BOWL_DIAMETER_RANGE_M)
         check(
-            all(7.0 <= g <= 12.0 for g in self.goals_cm),
-            f"eval.goals_cm must be diameters in cm within 7-12 (demonstrator range), got {self.goals_cm}",
+            all(lo <= g <= hi for g in self.goals_cm),
+            f"eval.goals_cm must be diameters in cm within {lo:g}-{hi:g} (the demonstrator's range), "
+            f"got {self.goals_cm}",
         )
         check(
             isinstance(self.runs, int) and 1 <= self.runs < 100,
             f"eval.runs must be in [1, 99], got {self.runs!r}",
         )
+        lo, hi = CYLINDER_HEIGHT_RANGE_M
         check(
-            len(self.heights_m) > 0 and all(0.05 <= h <= 0.08 for h in self.heights_m),
-            f"eval.heights_m must be cylinder heights in metres within 0.05-0.08, got {self.heights_m}",
+            len(self.heights_m) > 0 and all(lo <= h <= hi for h in self.heights_m),
+            f"eval.heights_m must be cylinder heights in metres within {lo:g}-{hi:g}, got {self.heights_m}",
         )
         check(
             isinstance(self.workers, int) and self.workers >= 1,
             f"eval.workers must be >= 1, got {self.workers!r}",
         )
         if isinstance(self.rollout, dict):
-            self.rollout = RolloutConfig(**self.rollout)
+            self.rollout = from_dict(RolloutConfig, self.rollout, "rollout.")
 
-    def fingerprint(self, policy) -> dict:
-        """What makes episodes of two evaluations comparable.
+    def fingerprint(self, source) -> dict:
+        """What makes episodes of two evaluations comparable: the source's identity (a policy's weights,
+        not its path) and the settings that change the numbers.
 
         Workers and device do not change the numbers; goals and runs only choose WHICH episodes
         (each one's seeds follow from its goal and run), so a folder may grow by more goals or runs.
@@ -98,44 +102,12 @@ class EvalConfig:
         for k in ("workers", "device", "save_clouds", "goals_cm", "runs"):
             d.pop(k)
         d["rollout"].pop("keep_clouds")
-        return {"policy": _policy_name(policy), "config": d}
+        return {"source": source.identity(), "config": d}
 
 
-def _policy_name(policy) -> str:
-    if callable(policy):
-        return (
-            f"{getattr(policy, '__module__', '?')}.{getattr(policy, '__qualname__', type(policy).__name__)}"
-        )
-    if str(policy) == DEMONSTRATOR:
-        return DEMONSTRATOR
-    return str(Path(policy).resolve())
-
-
-def make_env(max_actions: int, gamma_threshold: float = 0.95):
+def make_env(max_actions: int, gamma_threshold: float = 0.95) -> PinchPotEnv:
     """The simulator env, with its step cap and gamma threshold those of the loop (the loop decides)."""
-    import gymnasium as gym
-
-    import pinchbot  # noqa: F401  (registers PinchPot-v0)
-
-    env = gym.make("PinchPot-v0", max_steps=max(int(max_actions), 1), gamma_threshold=gamma_threshold)
-    return env.unwrapped
-
-
-def policy_subgoal_spec(policy) -> tuple[int, int] | None:
-    """(step, count) if ``policy.conditioning == "subgoal"``, else None."""
-    if getattr(policy, "conditioning", None) != "subgoal":
-        return None
-    return int(policy.subgoal_step), int(policy.n_subgoals)
-
-
-def _load_policy(policy, device: str):
-    if policy == DEMONSTRATOR:
-        return DEMONSTRATOR
-    if callable(policy):
-        return policy()
-    import pinchbot
-
-    return pinchbot.load_policy(policy, device=device, seed=0)
+    return PinchPotEnv(max_steps=max(int(max_actions), 1), gamma_threshold=gamma_threshold)
 
 
 # Torch threads per evaluating process (see ``evaluate``): episodes are simulator-bound, so one
@@ -145,69 +117,26 @@ EVAL_TORCH_THREADS = 1
 _WORKER: dict = {}
 
 
-def _init_worker(policy, cfg: EvalConfig, cache_dir: str, threads: int | None = None) -> None:
+def _init_worker(source, cfg: EvalConfig, cache_dir: str, threads: int | None = None) -> None:
     if threads is not None:
-        import torch
-
         torch.set_num_threads(max(1, threads))
-    _WORKER.update(
-        policy=policy,
-        env=None
-        if policy == DEMONSTRATOR
-        else make_env(cfg.rollout.max_actions, cfg.rollout.gamma_threshold),
-        cfg=cfg,
-        cache_dir=cache_dir,
-        policy_name=_policy_name(policy),
-    )
+    env = make_env(cfg.rollout.max_actions, cfg.rollout.gamma_threshold) if source.needs_env else None
+    _WORKER.update(source=source, env=env, cfg=cfg, cache_dir=cache_dir)
 
 
 def _worker_episode(spec: GoalSpec, out_dir: str) -> dict:
     w = _WORKER
-    # A fresh policy per episode (~0.5 s): no state of an earlier episode (action queue, cached
-    # point subsets, noise streams) can leak in, so a result does not depend on which worker ran
-    # which episodes before it.
-    policy = _load_policy(w["policy"], w["cfg"].device)
-    return run_episode(w["env"], policy, spec, w["cfg"], out_dir, w["cache_dir"], w["policy_name"])
+    return run_episode(w["env"], w["source"], spec, w["cfg"], out_dir, w["cache_dir"])
 
 
-def episode_paths(out_dir: str | Path, spec: GoalSpec) -> tuple[Path, Path]:
-    ep_dir = Path(out_dir) / "episodes"
-    return ep_dir / f"{spec.name}.json", ep_dir / f"{spec.name}.npz"
-
-
-def run_episode(
-    env, policy, spec: GoalSpec, cfg: EvalConfig, out_dir, cache_dir, policy_name: str = ""
-) -> dict:
-    """One evaluation episode; writes its ``.npz`` then its ``.json`` (atomically) and returns the record."""
+def run_episode(env, source, spec: GoalSpec, cfg: EvalConfig, out_dir, cache_dir) -> dict:
+    """One evaluation episode; writes its clouds then its record (atomically) and returns the record."""
     t0 = time.perf_counter()
     goal_ep = goal_episode(spec, cache_dir)
     goal = goal_ep.clouds[-1]
-    env_seed, sub = spec.seed, None
-    if policy == DEMONSTRATOR:
-        # The demonstrator's own closed-loop run towards the goal, from the same cylinder, another seed.
-        env_seed = spec.seed + DEMONSTRATOR_OFFSET
-        demo = demonstration(spec.height_m, spec.diameter_cm, env_seed, cache_dir)
-        result = score_episode(demo.clouds, demo.actions, goal, cfg.rollout.emd_every_step)
-    else:
-        sub = policy_subgoal_spec(policy)
-        schedule = SubgoalSchedule(goal_ep.clouds, *sub) if sub else None
-        result = rollout(
-            env,
-            policy,
-            cfg.rollout,
-            seed=env_seed,
-            options={"height_m": spec.height_m, "goal_cloud": goal},
-            subgoals=schedule,
-            policy_seed=spec.seed,
-        )
-    json_path, npz_path = episode_paths(out_dir, spec)
-    if cfg.save_clouds and result.clouds is not None:
-        buf = io.BytesIO()
-        np.savez_compressed(buf, clouds=result.clouds, goal=goal)
-        atomic_write_bytes(npz_path, buf.getvalue())
+    result, env_seed, sub = source.episode(env, spec, goal_ep, cfg, cache_dir, cfg.device)
     record = {
-        "complete": True,
-        "policy": policy_name,
+        "policy": source.name,
         "goal_cm": spec.diameter_cm,
         "run": spec.run,
         "height_m": spec.height_m,
@@ -219,32 +148,9 @@ def run_episode(
         "projection": asdict(cfg.rollout.projection),
         **result.to_dict(),
         "wall_time_s": time.perf_counter() - t0,
-        "clouds_file": npz_path.name if cfg.save_clouds else None,
     }
-    atomic_write_json(json_path, record)
-    return record
-
-
-def load_episode_record(path: str | Path) -> dict | None:
-    """A finished episode's record, or None if the file is missing, partial or unreadable."""
-    try:
-        rec = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        return None
-    return rec if isinstance(rec, dict) and rec.get("complete") else None
-
-
-def _claim_out_dir(out_dir: Path, fingerprint: dict) -> None:
-    meta = out_dir / "eval.json"
-    if meta.exists():
-        old = json.loads(meta.read_text())
-        if old != fingerprint:
-            raise ValueError(
-                f"{out_dir} holds an evaluation of {old.get('policy')} with other settings; "
-                "use another --out (or delete the folder) to evaluate something else"
-            )
-    else:
-        atomic_write_json(meta, fingerprint)
+    keep = cfg.save_clouds and result.clouds is not None
+    return ed.write_episode(out_dir, spec.name, record, result.clouds if keep else None, goal)
 
 
 def evaluate(
@@ -260,27 +166,27 @@ def evaluate(
     ``cache_dir`` holds the goal demonstrations (default ``out_dir/goals``; share it between evaluations).
     """
     cfg = cfg or EvalConfig()
+    source = episode_source(policy)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cache_dir = str(cache_dir or out_dir / "goals")
-    fp = json.loads(json.dumps(cfg.fingerprint(policy)))
-    _claim_out_dir(out_dir, fp)
+    cache_dir = str(cache_dir or out_dir / ed.GOAL_CACHE)
+    aside = ed.claim(out_dir, json.loads(json.dumps(cfg.fingerprint(source))))
+    if aside is not None:
+        print(f"{out_dir}: {source.name} has other weights than the results there; moved them to {aside}")
     specs = goal_specs(cfg.goals_cm, cfg.runs, cfg.heights_m, cfg.seed_base)
     records: dict[str, dict] = {}
     for s in specs:
-        rec = load_episode_record(episode_paths(out_dir, s)[0])
+        rec = ed.read_record(ed.episode_paths(out_dir, s.name)[0])
         if rec is not None:
             records[s.name] = rec
     todo = [s for s in specs if s.name not in records]
     bar = _progress(len(specs), len(records), progress, f"eval {out_dir.name}")
     try:
         if todo and cfg.workers == 1:
-            import torch
-
             # The policy runs single-threaded here as in the workers: torch's results depend on the
             # thread count in the last bits, and the clay amplifies that, so 1 and K workers agree.
             threads = torch.get_num_threads()
-            _init_worker(policy, cfg, cache_dir, EVAL_TORCH_THREADS)
+            _init_worker(source, cfg, cache_dir, EVAL_TORCH_THREADS)
             try:
                 for s in todo:
                     records[s.name] = _worker_episode(s, str(out_dir))
@@ -288,26 +194,21 @@ def evaluate(
             finally:
                 torch.set_num_threads(threads)
         elif todo:
-            _run_pool(policy, cfg, cache_dir, todo, out_dir, records, bar)
+            _run_pool(source, cfg, cache_dir, todo, out_dir, records, bar)
     finally:
         if bar is not None:
             bar.close()
-    from pinchbot.eval.tables import write_eval_summary
-
     write_eval_summary(out_dir)
     return [records[s.name] for s in specs]
 
 
-def _run_pool(policy, cfg, cache_dir, todo, out_dir, records, bar) -> None:
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
+def _run_pool(source, cfg, cache_dir, todo, out_dir, records, bar) -> None:
     workers = min(cfg.workers, len(todo))
     with ProcessPoolExecutor(
         workers,
         mp_context=mp.get_context("spawn"),
         initializer=_init_worker,
-        initargs=(policy, cfg, cache_dir, EVAL_TORCH_THREADS),
+        initargs=(source, cfg, cache_dir, EVAL_TORCH_THREADS),
     ) as pool:
         futures = {pool.submit(_worker_episode, s, str(out_dir)): s for s in todo}
         try:
@@ -323,8 +224,6 @@ def _run_pool(policy, cfg, cache_dir, todo, out_dir, records, bar) -> None:
 def _progress(total: int, done: int, enabled: bool, desc: str):
     if not enabled:
         return None
-    from tqdm import tqdm
-
     return tqdm(total=total, initial=done, desc=desc, unit="episode")
 
 

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from pinchbot.eval.eval_dir import load_episodes
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.utils.io import atomic_write_text
 
@@ -30,24 +30,6 @@ METRICS = {
     "n_actions": ("# Actions", lambda r: r["n_actions"], 1),
 }
 LOWER_IS_BETTER = {"cd", "emd", "mse", "diam_err"}
-
-
-def load_episodes(eval_dir: str | Path, goal_cm: float | None = None) -> list[dict]:
-    """Finished episode records of an evaluation folder (sorted by file name), optionally one goal."""
-    ep_dir = Path(eval_dir) / "episodes"
-    out = []
-    for path in sorted(ep_dir.glob("*.json")):
-        try:
-            rec = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
-        if not rec.get("complete"):
-            continue
-        if goal_cm is not None and abs(float(rec["goal_cm"]) - float(goal_cm)) > 1e-6:
-            continue
-        rec["_file"] = str(path)
-        out.append(rec)
-    return out
 
 
 @dataclass

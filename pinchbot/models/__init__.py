@@ -6,7 +6,7 @@
 * ``pointbert.py`` PointBERT: FPS + kNN grouping, mini-PointNet tokens, transformer, 768-wide.
 * ``decoder.py``, ``chamfer.py``  reconstruction decoder and the batched Chamfer loss.
 * ``corpus.py``, ``sources.py``   built-in shapes, ShapeNet55 / mesh folders, scaling to the stage.
-* ``pretrain.py`` PretrainConfig, pretrain (``pinchbot pretrain``), evaluate_pretrained;
-  ``pretrain_state.py`` its checkpoint and CSV log.
+* ``pretrain.py`` PretrainConfig, pretrain (``pinchbot pretrain``, on the shared run skeleton of
+  ``pinchbot.utils.training``), evaluate_pretrained.
 * ``unet.py``      the conditional 1D U-Net of the diffusion policy.
 """

@@ -13,7 +13,7 @@ def register(sub) -> None:
             "Pre-train an encoder + decoder to reconstruct clouds (Chamfer loss). SOURCE is 'builtin' "
             "(offline corpus; options like builtin:seed=7,n=512,clay=0.25), a ShapeNet55-layout folder "
             "(train.txt/test.txt + .npy clouds) or a folder of meshes (.obj/.ply/.stl/.off). Writes "
-            "encoder.safetensors + encoder.json, checkpoint.safetensors, log.csv and metrics.json "
+            "encoder.safetensors + encoder.json, config.yaml, run.json, checkpoint/, log.csv, metrics.json "
             "(held-out CD in mm before and after training) to --out."
         ),
     )
@@ -34,7 +34,9 @@ def register(sub) -> None:
         default=True,
         help="continue from the checkpoint in --out (default)",
     )
-    p.add_argument("--no-resume", dest="resume", action="store_false", help="start over in --out")
+    p.add_argument(
+        "--no-resume", dest="resume", action="store_false", help="refuse an --out that already holds a run"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
         "overrides",

@@ -5,9 +5,11 @@ input cloud under the Chamfer distance. Shapes come from a SOURCE (``pinchbot.mo
 brought to the policy's scale and normalisation. Every step's batch is drawn from a generator seeded
 by (seed, step), so an interrupted run resumed from its checkpoint repeats the uninterrupted one.
 
-Output folder:
-    pretrain.json           the PretrainConfig
-    checkpoint.safetensors  model + optimiser state, written atomically every ``checkpoint_every`` steps
+Output folder (the shared run skeleton of ``pinchbot.utils.training``, plus the encoder):
+    config.yaml             the PretrainConfig
+    run.json                step, total steps, finished
+    checkpoint/             model.safetensors + state.safetensors (AdamW, LR schedule), written
+                            atomically every ``checkpoint_every`` steps
     log.csv                 step, train CD [mm], lr, elapsed [s], held-out CD [mm] (when evaluated)
     encoder.safetensors     the encoder's weights, + encoder.json (its EncoderConfig): what the policy loads
     metrics.json            held-out reconstruction CD [mm] before and after training, and more
@@ -17,28 +19,31 @@ CD is reported in mm at the physical scale: normalised units * 1000 / REFERENCE_
 
 from __future__ import annotations
 
-import json
-import math
+import csv
+import io
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from pinchbot.config import check, from_dict
+from pinchbot.config import check, from_dict, load_config
 from pinchbot.frames import REFERENCE_CLOUD_SCALE
 from pinchbot.models.chamfer import chamfer_distance_batched
 from pinchbot.models.decoder import Autoencoder, ReconstructionDecoder
 from pinchbot.models.encoders import EncoderConfig, build_encoder, count_parameters, save_encoder
-from pinchbot.models.pretrain_state import load_checkpoint, read_log, save_checkpoint, write_log
 from pinchbot.models.sources import fixed_eval_set, open_source, parse_source, sample_batch
-from pinchbot.utils.checkpoint import load_weights
-from pinchbot.utils.io import atomic_write_json
+from pinchbot.utils.device import resolve_device
+from pinchbot.utils.io import atomic_write_json, atomic_write_text, read_json
+from pinchbot.utils.training import CONFIG, LOG_CSV, TrainingRun, load_checkpoint, lr_schedule, train_steps
 
 MM_PER_UNIT = 1000.0 / REFERENCE_CLOUD_SCALE
 # Fields that may change between a run and its resumption (they do not change what is learned).
 RESUMABLE_CHANGES = ("checkpoint_every", "log_every", "eval_every", "device")
+MODEL = "model.safetensors"  # the autoencoder's weights inside checkpoint/
+METRICS = "metrics.json"
+LOG_FIELDS = ("step", "train_cd_mm", "lr", "elapsed_s", "eval_cd_mm")
 
 
 @dataclass
@@ -49,7 +54,8 @@ class PretrainConfig:
     data: training SOURCE ("builtin[:seed=S,n=N,clay=F]", a ShapeNet55 folder, or a mesh folder).
     eval_data: held-out SOURCE; None = the test split of a ShapeNet55 ``data``, else a built-in corpus
         of another seed (``builtin:seed=<seed + 1000>``).
-    steps, batch_size, lr, weight_decay, warmup_steps: AdamW with linear warm-up then cosine decay to 0.
+    steps, batch_size, lr, weight_decay, warmup_steps: AdamW with linear warm-up then cosine decay to 0
+        (the shared ``lr_schedule("cosine")``).
     n_points: points per input cloud; decoder_points / decoder_hidden: the decoder's output and width.
     loss: "chamfer" (Euclidean, as the metric) or "chamfer_squared".
     grad_clip: gradient-norm clip (0 = off).
@@ -133,14 +139,6 @@ class PretrainConfig:
         return self.data  # a ShapeNet55 folder's test split, or the same mesh folder
 
 
-def lr_at(cfg: PretrainConfig, step: int) -> float:
-    """Linear warm-up over ``warmup_steps``, then cosine decay to 0 at ``steps``."""
-    if step < cfg.warmup_steps:
-        return cfg.lr * (step + 1) / cfg.warmup_steps
-    t = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
-    return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, t)))
-
-
 def build_autoencoder(cfg: PretrainConfig) -> Autoencoder:
     encoder = build_encoder(cfg.encoder)
     return Autoencoder(
@@ -178,14 +176,19 @@ def evaluate_reconstruction(model: Autoencoder, clouds: torch.Tensor, chunk: int
     }
 
 
-def _device(cfg: PretrainConfig) -> torch.device:
-    if cfg.device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(cfg.device)
+def _write_log(out: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=LOG_FIELDS)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(out / LOG_CSV, buf.getvalue())
 
 
-def _comparable(d: dict) -> dict:
-    return {k: v for k, v in d.items() if k not in RESUMABLE_CHANGES}
+def _read_log(out: Path, up_to_step: int) -> list[dict]:
+    if not (out / LOG_CSV).exists():
+        return []
+    with open(out / LOG_CSV, newline="") as f:
+        return [r for r in csv.DictReader(f) if int(r["step"]) <= up_to_step]
 
 
 def pretrain(
@@ -197,46 +200,28 @@ def pretrain(
 ) -> dict:
     """Pre-train ``cfg.encoder`` by reconstruction; write the output folder; return the metrics dict.
 
-    resume=True continues from ``out_dir/checkpoint.safetensors`` (the config must match, except
+    resume=True continues from the run's checkpoint (the config must match, except
     ``RESUMABLE_CHANGES``) and returns an already finished run's metrics without training; resume=False
-    starts over. ``stop_at``: stop after this step as if interrupted (checkpoint written, no metrics).
+    refuses a folder that already holds a run. ``stop_at``: stop after this step as if interrupted
+    (checkpoint written, no metrics). The run folder is the shared skeleton's
+    (``pinchbot.utils.training``): a non-finite loss stops with an error naming the step, Ctrl-C
+    checkpoints the step reached.
     """
-    from tqdm import tqdm
-
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cfg_dict = asdict(cfg)
-    saved_cfg_path = out / "pretrain.json"
-    have_ckpt = (out / "checkpoint.safetensors").exists()
-    if resume and saved_cfg_path.exists() and have_ckpt:
-        saved = json.loads(saved_cfg_path.read_text())
-        diffs = [
-            f"{k}: saved {saved.get(k)!r} vs now {v!r}"
-            for k, v in _comparable(cfg_dict).items()
-            if saved.get(k) != v
-        ]
-        if diffs:
-            raise ValueError(
-                f"{out} holds a pre-training run with another config ({'; '.join(diffs)}); "
-                f"use another output folder or start over without resume"
-            )
-        if (out / "metrics.json").exists():
-            metrics = json.loads((out / "metrics.json").read_text())
-            if metrics.get("finished") and metrics.get("steps") == cfg.steps:
-                return metrics
-    else:
-        have_ckpt = False
-        for name in ("checkpoint.safetensors", "metrics.json", "log.csv"):
-            (out / name).unlink(missing_ok=True)
-    atomic_write_json(saved_cfg_path, cfg_dict)
+    run = TrainingRun(out, cfg, resume=resume, may_change=RESUMABLE_CHANGES)
+    if run.exists and (out / METRICS).exists():
+        metrics = read_json(out / METRICS)
+        if metrics.get("finished") and metrics.get("steps") == cfg.steps:
+            return metrics
+    run.write_config()
 
-    device = _device(cfg)
+    device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     model = build_autoencoder(cfg).to(device)
     optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    schedule = lr_schedule(optimiser, "cosine", cfg.warmup_steps, cfg.steps)
     train_source = open_source(cfg.data, split="train")
-    eval_spec = cfg.resolved_eval_data()
-    eval_source = open_source(eval_spec, split="test")
+    eval_source = open_source(cfg.resolved_eval_data(), split="test")
     eval_clouds = torch.from_numpy(
         fixed_eval_set(
             eval_source,
@@ -248,56 +233,47 @@ def pretrain(
     ).to(device)
     size_range = (cfg.size_min_m, cfg.size_max_m)
 
-    if have_ckpt:
-        start, state = load_checkpoint(out, model, optimiser)
-        state = {k: state[k] for k in ("before", "train_seconds")}
-        rows = read_log(out, start)
+    if run.resuming:
+        weights, state = run.load_checkpoint()
+        model.load_state_dict(weights[MODEL], strict=True)
+        optimiser.load_state_dict(state["optimizer"])
+        schedule.load_state_dict(state["lr_scheduler"])
+        start = state["step"]
+        state = {"before": state["before"], "train_seconds": state["train_seconds"]}
+        rows = _read_log(out, start)
     else:
-        start, rows = 0, []
+        start = 0
         state = {"before": evaluate_reconstruction(model, eval_clouds), "train_seconds": 0.0}
-        rows.append(
-            {
-                "step": 0,
-                "train_cd_mm": "",
-                "lr": "",
-                "elapsed_s": 0.0,
-                "eval_cd_mm": round(state["before"]["cd_mm"], 4),
-            }
-        )
+        rows = [{"step": 0, "train_cd_mm": "", "lr": "", "elapsed_s": 0.0}]
+        rows[0]["eval_cd_mm"] = round(state["before"]["cd_mm"], 4)
+    run.write_info({"step": start, "total_steps": cfg.steps, "finished": False, "data": cfg.data})
 
     end = cfg.steps if stop_at is None else min(cfg.steps, stop_at)
     model.train()
     t0 = time.perf_counter() - state["train_seconds"]
     session_t0 = time.perf_counter()
-    bar = tqdm(
-        range(start, end),
-        initial=start,
-        total=cfg.steps,
-        disable=not progress,
-        desc=f"pretrain {cfg.encoder.name}-{cfg.encoder.preset}",
-        unit="step",
-    )
-    for step in bar:
+
+    def one_step(step: int) -> float:
         rng = np.random.default_rng([cfg.seed, step])
         torch.manual_seed(cfg.seed * 1_000_003 + step)
         batch = torch.from_numpy(
             sample_batch(train_source, cfg.batch_size, cfg.n_points, rng, size_range)
         ).to(device)
-        lr = lr_at(cfg, step)
-        for group in optimiser.param_groups:
-            group["lr"] = lr
+        lr = schedule.get_last_lr()[0]
         loss = chamfer_distance_batched(model(batch), batch, squared=cfg.loss == "chamfer_squared").mean()
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         optimiser.step()
+        schedule.step()
         done = step + 1
         eval_cd = ""
         if cfg.eval_every and done % cfg.eval_every == 0 and done < cfg.steps:
             eval_cd = round(evaluate_reconstruction(model, eval_clouds)["cd_mm"], 4)
+        loss_value = float(loss.detach())
         if done % cfg.log_every == 0 or eval_cd != "" or done == end:
-            train_cd = float(loss.detach()) * (MM_PER_UNIT if cfg.loss == "chamfer" else MM_PER_UNIT**2)
+            train_cd = loss_value * (MM_PER_UNIT if cfg.loss == "chamfer" else MM_PER_UNIT**2)
             rows.append(
                 {
                     "step": done,
@@ -307,11 +283,25 @@ def pretrain(
                     "eval_cd_mm": eval_cd,
                 }
             )
-            bar.set_postfix(train_cd_mm=f"{train_cd:.2f}")
-        if done % cfg.checkpoint_every == 0 or done == end:
-            state["train_seconds"] = time.perf_counter() - t0
-            save_checkpoint(out, model, optimiser, done, state, rows)
-    bar.close()
+        return loss_value
+
+    def checkpoint(step: int) -> None:
+        state["train_seconds"] = time.perf_counter() - t0
+        full = {"optimizer": optimiser.state_dict(), "lr_scheduler": schedule.state_dict(), **state}
+        run.save_checkpoint({MODEL: model.state_dict()}, full, step)
+        _write_log(out, rows)
+        run.write_info({"step": step, "total_steps": cfg.steps, "finished": False, "data": cfg.data})
+
+    train_steps(
+        one_step,
+        checkpoint,
+        start=start,
+        stop=end,
+        total=cfg.steps,
+        checkpoint_every=cfg.checkpoint_every,
+        desc=f"pretrain {cfg.encoder.name}-{cfg.encoder.preset}",
+        progress=progress,
+    )
     session_seconds = time.perf_counter() - session_t0
     if end < cfg.steps:
         return {"finished": False, "step": end}
@@ -326,7 +316,7 @@ def pretrain(
             "eval_cd_mm": round(after["cd_mm"], 4),
         }
     )
-    write_log(out, rows)
+    _write_log(out, rows)
     save_encoder(model.encoder, cfg.encoder, out, {"pretrain_steps": cfg.steps, "data": cfg.data})
     trained_steps = cfg.steps - start
     metrics = {
@@ -346,7 +336,8 @@ def pretrain(
         "steps_per_second": trained_steps / session_seconds if trained_steps else None,
         "device": str(device),
     }
-    atomic_write_json(out / "metrics.json", metrics)
+    atomic_write_json(out / METRICS, metrics)
+    run.write_info({"step": cfg.steps, "total_steps": cfg.steps, "finished": True, "data": cfg.data})
     return metrics
 
 
@@ -357,8 +348,8 @@ def evaluate_pretrained(out_dir: str | Path, source: str, n_shapes: int | None =
     run started from. Uses the source's test split (ShapeNet55) or all of it (builtin, meshes).
     """
     out = Path(out_dir)
-    cfg = from_dict(PretrainConfig, json.loads((out / "pretrain.json").read_text()))
-    device = _device(cfg)
+    cfg = load_config(PretrainConfig, out / CONFIG)
+    device = resolve_device(cfg.device)
     clouds = fixed_eval_set(
         open_source(source, split="test"),
         n_shapes or cfg.eval_shapes,
@@ -370,8 +361,8 @@ def evaluate_pretrained(out_dir: str | Path, source: str, n_shapes: int | None =
     torch.manual_seed(cfg.seed)
     model = build_autoencoder(cfg).to(device)
     before = evaluate_reconstruction(model, clouds)
-    tensors, _ = load_weights(out / "checkpoint.safetensors")
-    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
+    weights, _ = load_checkpoint(out)
+    model.load_state_dict(weights[MODEL], strict=True)
     after = evaluate_reconstruction(model, clouds)
     return {
         "source": source,

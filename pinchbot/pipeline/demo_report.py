@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pinchbot.eval.eval_dir import clouds_path, load_episodes
 from pinchbot.eval.plots import plot_filmstrip, plot_metric_curves
-from pinchbot.eval.tables import load_episodes
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.sim.render import render_comparison
 from pinchbot.utils.io import atomic_write_json, atomic_write_text
@@ -45,6 +45,7 @@ def summarise(policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
                 "demo_diam_err_mm": _mean(dem, lambda r: r["final"]["diameter_abs_err_mm"]),
                 "demo_actions": _mean(dem, lambda r: r["n_actions"]),
                 "policy_files": [r["_file"] for r in pol],
+                "policy_clouds": [str(clouds_path(policy_eval, r)) for r in pol if r.get("clouds_file")],
                 "demo_files": [r["_file"] for r in dem],
             }
         )
@@ -111,9 +112,9 @@ def write_report(out: Path, policy_eval: Path, demo_eval: Path, goals_cm) -> dic
     curves = {"policy": Path(policy_eval), "demonstrator": Path(demo_eval)}
     figures, sections = [], []
     for r in s["rows"]:
-        npz = Path(r["policy_files"][0]).with_suffix(".npz")
-        if not npz.exists():
+        if not r["policy_clouds"]:
             continue
+        npz = Path(r["policy_clouds"][0])
         with np.load(npz) as z:
             clouds, goal = z["clouds"], z["goal"]
         g = f"{r['goal_cm']:g}cm"

@@ -9,8 +9,8 @@ from sklearn.manifold import TSNE
 
 from pinchbot.data.augmentation import rotate_episode, rotation_angles_deg
 from pinchbot.data.store import read_episodes
+from pinchbot.eval.eval_dir import clouds_path, load_episodes
 from pinchbot.eval.plots import plot_final_shapes, plot_metric_curves, plot_tsne
-from pinchbot.eval.tables import load_episodes
 from pinchbot.metrics import bowl_diameter_mm
 from pinchbot.pipeline.budgets import ENCODER_LABELS, ENCODERS, TABLE1_VARIANTS, Variant
 from pinchbot.policy.loading import load_policy
@@ -18,9 +18,7 @@ from pinchbot.policy.loading import load_policy
 
 def _first_run_npz(eval_dir: Path, goal_cm: float) -> Path | None:
     recs = sorted(load_episodes(eval_dir, goal_cm), key=lambda r: r["run"])
-    if not recs or not recs[0].get("clouds_file"):
-        return None
-    return Path(eval_dir) / "episodes" / recs[0]["clouds_file"]
+    return clouds_path(eval_dir, recs[0]) if recs else None
 
 
 def shapes_figures(exp) -> list[Path]:

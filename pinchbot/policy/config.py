@@ -1,9 +1,11 @@
 """Configuration of the PinchBot policy: network, objective, conditioning weights, diffusion and inference.
 
-What a training sample looks like (horizon, sub-goal step, ``guidance: binary | progress``,
-``conditioning: goal | subgoal``, points per cloud) is the data section's job
-(``pinchbot.data.sampler.SamplerConfig``); the policy reads those values from there, so each exists
-once. ``PolicyConfig`` holds everything else.
+``PolicyConfig`` is the network and how it is sampled. ``PolicySpec`` is what a trained policy needs
+at run time and nothing more (like LeRobot's policy configs, which own ``horizon`` and
+``n_action_steps``): the ``PolicyConfig`` plus the shapes it was trained on (horizon, points per
+cloud, conditioning, sub-goal step). Training copies those shapes from its sampler section once
+(``PolicySpec.from_training``) and writes the spec beside the weights, so loading a policy needs
+nothing from the training code or the data layer.
 """
 
 from __future__ import annotations
@@ -158,7 +160,7 @@ class PolicyConfig:
         )
 
     def check_against(self, data) -> None:
-        """Checks that need the data section (a ``SamplerConfig``)."""
+        """Checks that need the sample shapes (a ``SamplerConfig`` or a ``PolicySpec``)."""
         factor = 2 ** (len(self.down_dims) - 1)
         check(
             data.horizon % factor == 0,
@@ -169,6 +171,39 @@ class PolicyConfig:
             self.n_action_steps <= data.horizon,
             f"policy.n_action_steps ({self.n_action_steps}) must be <= sampler.horizon ({data.horizon})",
         )
+
+
+@dataclass
+class PolicySpec:
+    """A trained policy's run-time config (``RUN_DIR/policy.yaml``).
+
+    policy: the network, objective and inference settings.
+    horizon: actions per predicted chunk; n_points: points per cloud the encoder sees;
+    conditioning: "goal" or "subgoal"; subgoal_step: actions between sub-goal clouds.
+    """
+
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    horizon: int = 16
+    n_points: int = 2048
+    conditioning: str = "goal"
+    subgoal_step: int = 8
+
+    def __post_init__(self):
+        check(_positive_int(self.horizon), f"horizon must be a positive integer, got {self.horizon!r}")
+        check(_positive_int(self.n_points), f"n_points must be a positive integer, got {self.n_points!r}")
+        check(self.conditioning in ("goal", "subgoal"), f"unknown conditioning {self.conditioning!r}")
+        check(_positive_int(self.subgoal_step), f"subgoal_step must be positive, got {self.subgoal_step!r}")
+        self.policy.check_against(self)
+
+    @property
+    def n_subgoals(self) -> int:
+        """Sub-goal clouds per condition (0 for goal conditioning)."""
+        return self.horizon // self.subgoal_step if self.conditioning == "subgoal" else 0
+
+    @classmethod
+    def from_training(cls, policy: PolicyConfig, sampler) -> PolicySpec:
+        """The spec of a policy trained on samples cut by ``sampler`` (a ``SamplerConfig``)."""
+        return cls(policy, sampler.horizon, sampler.n_points, sampler.conditioning, sampler.subgoal_step)
 
 
 def _positive_int(value) -> bool:

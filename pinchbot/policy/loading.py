@@ -1,42 +1,41 @@
 """``load_policy(RUN_DIR)``: a ready ``PinchBotPolicy`` from a training run directory.
 
-Reads ``config.yaml`` (the resolved ``TrainConfig``), ``normalizer.json`` and the EMA weights
-(``ema.safetensors``; ``weights="raw"`` for the raw ones). Only safetensors are read: a pickled
-checkpoint is refused with a sentence saying so. Pre-trained encoder folders are not needed: the
-saved weights hold the fine-tuned encoder.
+Reads ``policy.yaml`` (the ``PolicySpec``: what the policy needs at run time), ``normalizer.json`` and
+the EMA weights (``ema.safetensors``; ``weights="raw"`` for the raw ones). Nothing of the training code
+is needed. Only safetensors are read: a pickled checkpoint is refused with a sentence saying so.
+Pre-trained encoder folders are not needed: the saved weights hold the fine-tuned encoder.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from pinchbot.config import load_config
+from pinchbot.data.normalizer import Normalizer
+from pinchbot.policy import run_dir as rd
+from pinchbot.policy.config import PolicySpec
+from pinchbot.policy.modeling import PolicyModel
+from pinchbot.policy.policy import PinchBotPolicy
+from pinchbot.utils.checkpoint import load_state_dict_checked, load_weights
+from pinchbot.utils.device import resolve_device
 
-def load_training_config(run_dir: str | Path):
-    """The ``TrainConfig`` saved in ``run_dir/config.yaml``."""
-    from pinchbot.config import load_config
-    from pinchbot.policy import run_dir as rd
-    from pinchbot.policy.train import TrainConfig
 
-    path = Path(run_dir) / rd.CONFIG
+def load_policy_spec(run_dir: str | Path) -> PolicySpec:
+    """The ``PolicySpec`` saved in ``run_dir/policy.yaml``."""
+    path = Path(run_dir) / rd.POLICY_SPEC
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no config; is {run_dir} a `pinchbot train --out` directory?")
-    return load_config(TrainConfig, path)
+        raise FileNotFoundError(f"{path}: no policy spec; is {run_dir} a `pinchbot train --out` directory?")
+    return load_config(PolicySpec, path)
 
 
 def load_policy(run_dir: str | Path, device: str = "cpu", seed: int = 0, weights: str = "ema"):
     """-> ``PinchBotPolicy`` on ``device`` with sampling seed ``seed``; weights "ema" or "raw"."""
-    from pinchbot.data.normalizer import Normalizer
-    from pinchbot.policy import run_dir as rd
-    from pinchbot.policy.modeling import PolicyModel
-    from pinchbot.policy.policy import PinchBotPolicy
-    from pinchbot.utils.checkpoint import load_state_dict_checked, load_weights
-
     if weights not in ("ema", "raw"):
         raise ValueError(f"load_policy: weights must be 'ema' or 'raw', got {weights!r}")
     run = Path(run_dir)
     if not run.is_dir():
         raise FileNotFoundError(f"{run}: no such run directory")
-    cfg = load_training_config(run)
+    spec = load_policy_spec(run)
     norm_path = run / rd.NORMALIZER
     if not norm_path.exists():
         raise FileNotFoundError(f"{norm_path}: no normaliser statistics in the run directory")
@@ -47,6 +46,6 @@ def load_policy(run_dir: str | Path, device: str = "cpu", seed: int = 0, weights
             f"{weight_path}: no weights yet (the run has not reached its first checkpoint)"
         )
     state, _meta = load_weights(weight_path)
-    model = PolicyModel(cfg.policy, cfg.sampler)
+    model = PolicyModel(spec)
     load_state_dict_checked(model, state, what=str(weight_path))
-    return PinchBotPolicy(model, normalizer, cfg.sampler, device=device, seed=seed)
+    return PinchBotPolicy(model, normalizer, device=resolve_device(device), seed=seed)

@@ -1,6 +1,6 @@
 """The PinchBot policy network: shared encoder + projection head + conditional U-Net, and its objectives.
 
-Conditioning (paper Sec. IV; MISSION.md):
+Conditioning (paper Sec. IV; docs/conventions.md [method]):
 
 * goal variant: ``[state_emb (E), prev_action (8), goal_emb (E)]``;
 * sub-goal variant: ``[prev_action (8), state_emb, subgoal_1_emb, ..., subgoal_S_emb]``, i.e.
@@ -30,7 +30,7 @@ from torch.nn import functional as F
 from pinchbot.frames import ACTION_DIM
 from pinchbot.models.encoders import ProjectionHead, build_encoder
 from pinchbot.models.unet import ConditionalUnet1D
-from pinchbot.policy.config import PolicyConfig
+from pinchbot.policy.config import PolicyConfig, PolicySpec
 
 
 def make_noise_scheduler(cfg: PolicyConfig):
@@ -62,18 +62,19 @@ def make_inference_scheduler(cfg: PolicyConfig):
 class PolicyModel(nn.Module):
     """Encoder + head + U-Net. ``forward(batch, generator)`` returns the training loss (so DDP wraps it).
 
-    cfg: ``PolicyConfig``; sampler: the ``SamplerConfig`` the model is trained with (horizon,
-    conditioning, number of sub-goals). Pre-trained encoder weights are loaded by the trainer, not here,
-    so a saved run reloads without the pre-training folder.
+    spec: the ``PolicySpec`` (network config + the horizon, conditioning and number of sub-goals it is
+    trained with). Pre-trained encoder weights are loaded by the trainer, not here, so a saved run
+    reloads without the pre-training folder.
     """
 
-    def __init__(self, cfg: PolicyConfig, sampler):
+    def __init__(self, spec: PolicySpec):
         super().__init__()
-        cfg.check_against(sampler)
+        cfg = spec.policy
+        self.spec = spec
         self.cfg = cfg
-        self.horizon = sampler.horizon
-        self.conditioning = sampler.conditioning
-        self.n_subgoals = sampler.n_subgoals if sampler.conditioning == "subgoal" else 0
+        self.horizon = spec.horizon
+        self.conditioning = spec.conditioning
+        self.n_subgoals = spec.n_subgoals
         self.n_clouds = 2 if self.conditioning == "goal" else 1 + self.n_subgoals
         self.encoder = build_encoder(cfg.encoder)
         self.head = ProjectionHead(cfg.encoder.out_dim, cfg.embed_dim, *cfg.head_hidden)

@@ -28,24 +28,23 @@ from pinchbot.utils.io import validate_cloud
 
 
 class PinchBotPolicy:
-    """``PinchBotPolicy(model, normalizer, sampler_cfg, device="cpu", seed=0)``; usually from ``load_policy``.
+    """``PinchBotPolicy(model, normalizer, device="cpu", seed=0)``; usually from ``load_policy``.
 
     model: a trained ``PolicyModel`` (EMA weights for inference); normalizer: the run's ``Normalizer``;
-    sampler_cfg: the ``SamplerConfig`` it was trained with (horizon, points, conditioning).
+    The shapes (horizon, points per cloud, conditioning, sub-goals) are the model's ``PolicySpec``.
     """
 
-    def __init__(self, model: PolicyModel, normalizer, sampler_cfg, device="cpu", seed: int = 0):
+    def __init__(self, model: PolicyModel, normalizer, device="cpu", seed: int = 0):
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.normalizer = normalizer
         self.cfg = model.cfg
-        self.sampler_cfg = sampler_cfg
-        self.n_points = int(sampler_cfg.n_points)
-        self.horizon = int(sampler_cfg.horizon)
+        spec = model.spec
+        self.n_points = int(spec.n_points)
+        self.horizon = int(spec.horizon)
         self.n_action_steps = int(self.cfg.n_action_steps)
-        self.conditioning = sampler_cfg.conditioning
-        self.guidance = sampler_cfg.guidance
-        self.subgoal_step = int(sampler_cfg.subgoal_step)
+        self.conditioning = spec.conditioning
+        self.subgoal_step = int(spec.subgoal_step)
         self.n_subgoals = model.n_subgoals
         self.scheduler = make_inference_scheduler(self.cfg) if self.cfg.objective == "diffusion" else None
         self._queue: deque = deque()
@@ -61,19 +60,6 @@ class PinchBotPolicy:
         if seed is not None:
             self.seed = int(seed)
             self.generator.manual_seed(self.seed)
-
-    def set_inference(self, scheduler: str | None = None, num_inference_steps: int | None = None) -> None:
-        """Switch between DDPM and DDIM or change the number of denoising steps (e.g. "ddim", 10)."""
-        from dataclasses import replace
-
-        cfg = replace(
-            self.cfg,
-            inference_scheduler=scheduler or self.cfg.inference_scheduler,
-            num_inference_steps=num_inference_steps or self.cfg.num_inference_steps,
-        )
-        self.cfg = cfg
-        if cfg.objective == "diffusion":
-            self.scheduler = make_inference_scheduler(cfg)
 
     def select_action(self, observation: dict) -> np.ndarray:
         """The next action (8,) float64 in physical units with gamma; replans when the queue is empty."""
@@ -136,7 +122,8 @@ class PinchBotPolicy:
                 "observation agent_pos must be 8 finite numbers (previous action with gamma), "
                 f"got {prev.tolist()}"
             )
-        # The training samples carry gamma -1 in the previous action (MISSION: HOME_ACTION + gamma -1).
+        # The training samples carry gamma -1 in the previous action (docs/conventions.md [action]:
+        # HOME_ACTION + gamma -1).
         prev[PHYSICAL_ACTION_DIM] = -1.0
 
         def t(a):

@@ -13,17 +13,29 @@ process; with several processes the other ranks' data streams are re-seeded from
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pinchbot.config import ConfigError, check, load_config, save_config, to_dict
-from pinchbot.data.sampler import SamplerConfig
-from pinchbot.policy import run_dir as rd
-from pinchbot.policy.config import PolicyConfig
+import numpy as np
+import torch
+from accelerate import Accelerator
+from diffusers.training_utils import EMAModel
 
-LR_SCHEDULES = ("cosine", "linear", "constant", "constant_with_warmup")
+from pinchbot.config import check, save_config
+from pinchbot.data.normalizer import Normalizer
+from pinchbot.data.sampler import SamplerConfig, TrainingSampler
+from pinchbot.data.store import read_episodes
+from pinchbot.models.encoders import load_pretrained_encoder
+from pinchbot.policy import run_dir as rd
+from pinchbot.policy.config import PolicyConfig, PolicySpec
+from pinchbot.policy.modeling import PolicyModel
+from pinchbot.utils.checkpoint import load_state_dict_checked
+from pinchbot.utils.device import resolve_device
+from pinchbot.utils.io import atomic_write_text
+from pinchbot.utils.training import LR_SCHEDULES, TrainingRun, lr_schedule, train_steps
 
 
 @dataclass
@@ -123,47 +135,31 @@ class TrainConfig:
     def __post_init__(self):
         self.policy.check_against(self.sampler)
 
+    def spec(self) -> PolicySpec:
+        """What the trained policy needs at run time (written to ``RUN_DIR/policy.yaml``)."""
+        return PolicySpec.from_training(self.policy, self.sampler)
+
 
 def _pos_int(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value > 0
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-    return out
-
-
-def _check_same_run(saved: TrainConfig, cfg: TrainConfig, run: Path) -> None:
-    a, b = _flat(to_dict(saved)), _flat(to_dict(cfg))
-    diff = [k for k in sorted(set(a) | set(b)) if k != "train.device" and a.get(k) != b.get(k)]
-    if diff:
-        shown = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:6])
-        raise ConfigError(
-            f"{run} holds a run with a different config ({shown}); resume it with the same "
-            "config or train into a new --out"
-        )
-
-
 def _episodes(data):
     if isinstance(data, (str, Path)):
-        from pinchbot.data.store import read_episodes
-
         return read_episodes(data), str(data)
     episodes = list(data)
     return episodes, f"<{len(episodes)} episodes in memory>"
 
 
-def _accelerator(device: str):
-    from accelerate import Accelerator
-
-    if device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise ConfigError("train.device is 'cuda' but no CUDA device is available; use 'auto' or 'cpu'")
-    return Accelerator(cpu=device == "cpu")
+def data_fingerprint(episodes) -> str:
+    """A hash of what the policy learns from (every cloud and action, the goals' meta), not of a path."""
+    h = hashlib.sha256()
+    for ep in episodes:
+        for arr in (ep.clouds, ep.actions):
+            a = np.ascontiguousarray(np.asarray(arr, dtype=np.float32))
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def train_policy(
@@ -177,36 +173,23 @@ def train_policy(
     """Train into ``out_dir`` and return it.
 
     data_path: an episode store (PATH.zarr) or a list of ``Episode``. resume: continue the run already
-    in ``out_dir`` (same config required); a finished run is returned as is. Without resume an existing
-    run is an error. stop_after_steps: checkpoint and return after this many steps of this call (for
-    time-boxed jobs); run again to continue.
+    in ``out_dir`` (same config and same data required); a finished run is returned as is. Without
+    resume an existing run is an error. stop_after_steps: checkpoint and return after this many steps of
+    this call (for time-boxed jobs); run again to continue. A non-finite loss stops with a ValueError
+    naming the step; Ctrl-C / SIGTERM checkpoints the step reached, then raises KeyboardInterrupt.
     """
-    import torch
-    from diffusers.optimization import get_scheduler
-    from diffusers.training_utils import EMAModel
-
-    from pinchbot.data.normalizer import Normalizer
-    from pinchbot.data.sampler import TrainingSampler
-    from pinchbot.policy.modeling import PolicyModel
-    from pinchbot.utils.checkpoint import load_state_dict_checked
-    from pinchbot.utils.io import atomic_write_text
-
     out = Path(out_dir)
-    existing = (out / rd.CONFIG).exists()
-    if existing:
-        if not resume:
-            raise ValueError(
-                f"{out} already holds a training run; resume it (--resume) or choose a new --out"
-            )
-        _check_same_run(load_config(TrainConfig, out / rd.CONFIG), cfg, out)
-        info = rd.read_run_info(out)
-        if info and info.get("finished"):
-            return out
+    run = TrainingRun(out, cfg, resume=resume, may_change=("train.device",))
+    info = run.info()
+    if run.exists and info and info.get("finished"):
+        return out
     episodes, data_name = _episodes(data_path)
     if not episodes:
         raise ValueError(f"{data_name}: no episodes to train on")
+    fingerprint = data_fingerprint(episodes)
+    run.check_data(fingerprint, data_name)
     tc = cfg.train
-    accelerator = _accelerator(tc.device)
+    accelerator = Accelerator(cpu=resolve_device(tc.device).type == "cpu")
     device, rank, main = accelerator.device, accelerator.process_index, accelerator.is_main_process
 
     torch.manual_seed(tc.seed)
@@ -221,27 +204,22 @@ def train_policy(
     samples_per_epoch = len(episodes) * sampler.n_rotations
     total = tc.total_steps(samples_per_epoch, accelerator.num_processes)
 
-    model = PolicyModel(cfg.policy, cfg.sampler).to(device)
-    resuming = existing and (out / rd.CHECKPOINT / rd.STATE).exists()
-    if cfg.policy.pretrained and not resuming:
-        from pinchbot.models.encoders import load_pretrained_encoder
-
+    model = PolicyModel(cfg.spec()).to(device)
+    if cfg.policy.pretrained and not run.resuming:
         load_pretrained_encoder(model.encoder, cfg.policy.pretrained, cfg.policy.encoder)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay, foreach=True)
-    lr_schedule = get_scheduler(
-        tc.lr_scheduler, optimizer, num_warmup_steps=tc.warmup_steps, num_training_steps=total
-    )
+    schedule = lr_schedule(optimizer, tc.lr_scheduler, tc.warmup_steps, total)
     ema = EMAModel(model.parameters(), decay=tc.ema_max_decay, use_ema_warmup=True, power=tc.ema_power)
     g_data = torch.Generator().manual_seed(tc.seed * 7919 + 1 + rank)
     g_noise = torch.Generator(device=device).manual_seed(tc.seed * 7919 + 2 + rank)
 
     step = 0
-    if resuming:
-        raw, _, state = rd.load_checkpoint(out)
-        load_state_dict_checked(model, raw, what=f"{out / rd.CHECKPOINT / rd.MODEL}")
+    if run.resuming:
+        weights, state = run.load_checkpoint()
+        load_state_dict_checked(model, weights[rd.MODEL], what=f"{out / rd.CHECKPOINT / rd.MODEL}")
         optimizer.load_state_dict(state["optimizer"])
-        lr_schedule.load_state_dict(state["lr_scheduler"])
+        schedule.load_state_dict(state["lr_scheduler"])
         ema.load_state_dict(state["ema"])
         ema.to(device)
         step = int(state["step"])
@@ -254,24 +232,26 @@ def train_policy(
             g_data.manual_seed(tc.seed * 7919 + 1 + rank + 104729 * step)
             g_noise.manual_seed(tc.seed * 7919 + 2 + rank + 104729 * step)
     elif main:
-        save_config(cfg, out / rd.CONFIG)
+        run.write_config()
+        save_config(cfg.spec(), out / rd.POLICY_SPEC)
         atomic_write_text(out / rd.NORMALIZER, normalizer.to_json() + "\n")
     info = {
         "step": step,
         "total_steps": total,
         "finished": False,
-        "data": data_name,
+        "data": (info or {}).get("data", data_name),
+        "data_fingerprint": fingerprint,
         "episodes": len(episodes),
         "samples_per_epoch": samples_per_epoch,
     }
     if main:
-        rd.write_run_info(out, info)
+        run.write_info(info)
 
     model, optimizer = accelerator.prepare(model, optimizer)
     unwrapped = accelerator.unwrap_model(model)
     logger = _Logger(out, step, enabled=main)
 
-    def checkpoint() -> None:
+    def checkpoint(at_step: int) -> None:
         accelerator.wait_for_everyone()
         if not main:
             return
@@ -281,50 +261,47 @@ def train_policy(
         ema_state = {k: v.detach().clone() for k, v in unwrapped.state_dict().items()}
         ema.restore(unwrapped.parameters())
         state = {
-            "step": step,
             "optimizer": optimizer.state_dict(),
-            "lr_scheduler": lr_schedule.state_dict(),
+            "lr_scheduler": schedule.state_dict(),
             "ema": ema.state_dict(),
             "rng": {"torch": torch.get_rng_state(), "data": g_data.get_state(), "noise": g_noise.get_state()},
         }
-        rd.save_checkpoint(out, raw, ema_state, state, step)
+        logger.row(at_step, schedule.get_last_lr()[0], time.perf_counter() - t0)
+        run.save_checkpoint({rd.MODEL: raw, rd.EMA: ema_state}, state, at_step, publish=(rd.MODEL, rd.EMA))
         logger.flush()
-        rd.write_run_info(out, {**info, "step": step, "finished": step >= total})
+        run.write_info({**info, "step": at_step, "finished": at_step >= total})
 
-    from tqdm.auto import tqdm
+    def one_step(at_step: int) -> float:
+        model.train()
+        batch = sampler.sample_batch(tc.batch_size, generator=g_data)
+        loss = model(batch, generator=g_noise)
+        accelerator.backward(loss)
+        if tc.grad_clip_norm is not None:
+            accelerator.clip_grad_norm_(params, tc.grad_clip_norm)
+        optimizer.step()
+        schedule.step()
+        optimizer.zero_grad(set_to_none=True)
+        ema.step(unwrapped.parameters())
+        loss_value = float(loss.detach())
+        logger.add(loss_value)
+        if (at_step + 1) % tc.log_every == 0:
+            logger.row(at_step + 1, schedule.get_last_lr()[0], time.perf_counter() - t0)
+        return loss_value
 
-    bar = tqdm(
-        total=total,
-        initial=step,
-        desc=f"train {out.name}",
-        disable=not (progress and main),
-        dynamic_ncols=True,
-    )
     stop_at = total if stop_after_steps is None else min(total, step + int(stop_after_steps))
     t0 = time.perf_counter()
     try:
-        while step < stop_at:
-            model.train()
-            batch = sampler.sample_batch(tc.batch_size, generator=g_data)
-            loss = model(batch, generator=g_noise)
-            accelerator.backward(loss)
-            if tc.grad_clip_norm is not None:
-                accelerator.clip_grad_norm_(params, tc.grad_clip_norm)
-            optimizer.step()
-            lr_schedule.step()
-            optimizer.zero_grad(set_to_none=True)
-            ema.step(unwrapped.parameters())
-            step += 1
-            loss_value = float(loss.detach())
-            logger.add(loss_value)
-            bar.update(1)
-            bar.set_postfix(loss=f"{loss_value:.4f}", refresh=False)
-            if step % tc.log_every == 0 or step == stop_at:
-                logger.row(step, lr_schedule.get_last_lr()[0], time.perf_counter() - t0)
-            if step % tc.checkpoint_every == 0 or step == stop_at:
-                checkpoint()
+        train_steps(
+            one_step,
+            checkpoint,
+            start=step,
+            stop=stop_at,
+            total=total,
+            checkpoint_every=tc.checkpoint_every,
+            desc=f"train {out.name}",
+            progress=progress and main,
+        )
     finally:
-        bar.close()
         logger.close()
     return out
 
@@ -343,8 +320,6 @@ class _Logger:
             return
         rows = self.path.read_text().splitlines()[1:] if self.path.exists() else []
         kept = [r for r in rows if r and int(r.split(",")[0]) <= step]
-        from pinchbot.utils.io import atomic_write_text
-
         atomic_write_text(self.path, "\n".join(["step,loss,lr,elapsed_s", *kept]) + "\n")
         self.file = open(self.path, "a")  # noqa: SIM115 (kept open for the run, closed in close())
         try:

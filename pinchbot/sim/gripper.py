@@ -12,7 +12,7 @@ same ``d`` everywhere and the squeezed wall takes the pad's curvature. With the 
 inside the bowl the wall curves like the bowl; with the fingers swapped (Rz + 180 deg) it is bent
 the wrong way.
 
-The pinch follows the robot's sequence (MISSION.md): move to the pose 5.5 cm back along the
+The pinch follows the robot's sequence (docs/conventions.md [pinch]): move to the pose 5.5 cm back along the
 approach axis with the gripper open at 4 cm, approach, close to ``d``, open, retract. Only the
 approach and the closing move clay; opening and retracting leave it where it is.
 """

@@ -3,7 +3,9 @@
 ``save_weights(path, tensors, meta)`` writes ``path`` (.safetensors) atomically; ``meta`` (a JSON-able
 dict) is stored in the safetensors header. ``load_weights(path)`` refuses anything that is not a
 safetensors file (e.g. a pickled ``torch.save``) with a sentence saying so.
-``load_state_dict_checked(module, state, what)`` loads with strict name and shape checks and lists
+``save_state`` / ``load_state``: a nested training state (optimiser, schedule, EMA, RNG) in one safetensors
+file, tensors as tensors and the rest as JSON. ``load_state_dict_checked(module, state, what)`` loads with
+strict name and shape checks and lists
 every mismatch.
 """
 
@@ -71,3 +73,55 @@ def load_state_dict_checked(module, state: dict, what: str = "checkpoint") -> No
     if problems:
         raise ValueError(f"{what} does not match the model: " + "; ".join(problems))
     module.load_state_dict(state, strict=True)
+
+
+def save_state(path: str | Path, tree, meta: dict | None = None) -> None:
+    """Write a nested training state (dicts / lists / tuples of tensors and plain numbers: optimiser,
+    LR schedule, EMA, RNG states) as one safetensors file: the tensors as tensors, the rest as JSON in
+    the header. Read back with :func:`load_state`; nothing is pickled either way."""
+    tensors: dict = {}
+    skeleton = _encode(tree, tensors)
+    save_weights(path, tensors, {**(meta or {}), "state": skeleton})
+
+
+def load_state(path: str | Path):
+    """-> (the tree written by :func:`save_state`, its meta dict without the state)."""
+    tensors, meta = load_weights(path)
+    if "state" not in meta:
+        raise ValueError(f"{path}: not a PinchBot training state (no 'state' in its header)")
+    tree = _decode(meta.pop("state"), tensors, path)
+    return tree, meta
+
+
+def _encode(x, tensors: dict):
+    import torch
+
+    if isinstance(x, torch.Tensor):
+        key = f"t{len(tensors)}"
+        tensors[key] = x.detach().clone()
+        return {"__tensor__": key}
+    if isinstance(x, dict):
+        if not all(isinstance(k, (str, int)) for k in x):
+            raise TypeError(f"state keys must be str or int, got {[type(k).__name__ for k in x]}")
+        return {"__dict__": [[k, _encode(v, tensors)] for k, v in x.items()]}
+    if isinstance(x, (list, tuple)):
+        return {"__tuple__" if isinstance(x, tuple) else "__list__": [_encode(v, tensors) for v in x]}
+    if x is None or isinstance(x, (bool, int, float, str)):
+        return x
+    raise TypeError(f"cannot store a {type(x).__name__} in a training state (tensors and plain values only)")
+
+
+def _decode(x, tensors: dict, path):
+    if isinstance(x, dict):
+        if "__tensor__" in x:
+            if x["__tensor__"] not in tensors:
+                raise ValueError(f"{path}: the training state refers to a missing tensor {x['__tensor__']}")
+            return tensors[x["__tensor__"]]
+        if "__dict__" in x:
+            return {k: _decode(v, tensors, path) for k, v in x["__dict__"]}
+        if "__tuple__" in x:
+            return tuple(_decode(v, tensors, path) for v in x["__tuple__"])
+        if "__list__" in x:
+            return [_decode(v, tensors, path) for v in x["__list__"]]
+        raise ValueError(f"{path}: malformed training state")
+    return x

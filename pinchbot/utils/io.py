@@ -40,6 +40,15 @@ def atomic_write_json(path: str | Path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
 
 
+def read_json(path: str | Path):
+    """Parse a JSON file; a malformed one is a ValueError naming the file."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from e
+
+
 def _json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()

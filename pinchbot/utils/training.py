@@ -1,0 +1,212 @@
+"""One training-run skeleton for every trainer (policy, encoder pre-training, steering).
+
+A run folder holds, whatever the trainer::
+
+    RUN_DIR/
+      config.yaml      the resolved config (every preset value filled in); checked on resume
+      run.json         {"step", "total_steps", "finished", ...the trainer's provenance}
+      log.csv          the trainer's curve (rewritten so it never runs ahead of the checkpoint)
+      checkpoint/      what a resume needs, replaced atomically as a whole:
+        <weights>.safetensors ...   the trainer's weight files
+        state.safetensors           optimiser, LR schedule, EMA, RNG states (``save_state``)
+
+:class:`TrainingRun` owns that layout: creating or re-opening a run (refusing another config, or
+another data fingerprint, by naming what differs), removing temporary files a killed process left,
+writing checkpoints atomically and reading them back. :func:`train_steps` is the loop every trainer
+shares: progress bar, periodic checkpoints, a checkpoint on Ctrl-C / SIGTERM at the step reached, and
+a clear error (naming the step) when the loss stops being finite. :func:`lr_schedule` is the one LR
+schedule builder (diffusers' schedules), :func:`pinchbot.utils.device.resolve_device` the one device
+choice. Each trainer keeps only its loss and its data.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import shutil
+import signal
+import threading
+from pathlib import Path
+
+from pinchbot.config import ConfigError, load_config, save_config, to_dict
+from pinchbot.utils.checkpoint import load_state, load_weights, save_state, save_weights
+from pinchbot.utils.io import atomic_directory, atomic_write_json, read_json
+
+CONFIG = "config.yaml"
+RUN_INFO = "run.json"
+LOG_CSV = "log.csv"
+CHECKPOINT = "checkpoint"
+STATE = "state.safetensors"
+LR_SCHEDULES = ("cosine", "linear", "constant", "constant_with_warmup")
+
+
+def flat_dict(d: dict, prefix: str = "") -> dict:
+    """{"a": {"b": 1}} -> {"a.b": 1}."""
+    out = {}
+    for k, v in d.items():
+        out.update(flat_dict(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+class TrainingRun:
+    """The run folder of one training job.
+
+    ``TrainingRun(out, cfg, resume=True, may_change=("train.device",))``: a new folder gets
+    ``config.yaml``; an existing one must hold the same config (fields in ``may_change`` excepted)
+    and is an error without ``resume``. ``resuming`` says whether a checkpoint is there to continue from.
+    """
+
+    def __init__(self, out: str | Path, cfg, resume: bool = True, may_change: tuple = ()):
+        self.out = Path(out)
+        self.cfg = cfg
+        self.exists = (self.out / CONFIG).exists()
+        if self.exists:
+            if not resume:
+                raise ValueError(f"{self.out} already holds a training run; resume it or choose a new --out")
+            saved = load_config(type(cfg), self.out / CONFIG)
+            a, b = flat_dict(to_dict(saved)), flat_dict(to_dict(cfg))
+            diff = [k for k in sorted(set(a) | set(b)) if k not in may_change and a.get(k) != b.get(k)]
+            if diff:
+                shown = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:6])
+                raise ConfigError(
+                    f"{self.out} holds a run with a different config ({shown}); resume it with the same "
+                    "config or train into a new --out"
+                )
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.remove_leftovers()
+        self.resuming = (self.out / CHECKPOINT / STATE).exists()
+
+    # ------------------------------------------------------------------ folder
+    def remove_leftovers(self) -> None:
+        """Remove the temporary files and folders (``.NAME.*.tmp``, ``.NAME.old``) a killed process left."""
+        for p in list(self.out.glob(".*.tmp")) + list(self.out.glob(".*.old")):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+
+    def write_config(self) -> None:
+        save_config(self.cfg, self.out / CONFIG)
+
+    def info(self) -> dict | None:
+        return read_run_info(self.out)
+
+    def write_info(self, info: dict) -> None:
+        atomic_write_json(self.out / RUN_INFO, info)
+
+    def check_data(self, fingerprint: str, name: str) -> None:
+        """Refuse to resume on other data than the run started with (by content, not by path)."""
+        info = self.info() or {}
+        saved = info.get("data_fingerprint")
+        if self.exists and saved is not None and saved != fingerprint:
+            raise ValueError(
+                f"{self.out} was trained on other data ({info.get('data')}, fingerprint {saved[:12]}); "
+                f"{name} (fingerprint {fingerprint[:12]}) differs: train into a new --out, or resume with "
+                "the original data"
+            )
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self, weights: dict[str, dict], state: dict, step: int, publish: tuple = ()) -> None:
+        """Write ``checkpoint/`` atomically (all of it or none): each ``weights[name]`` as
+        ``name`` (a .safetensors file name) and ``state`` as ``state.safetensors``; then copy the
+        weight files named in ``publish`` to the top of the run folder (what users load)."""
+        with atomic_directory(self.out / CHECKPOINT) as tmp:
+            for name, tensors in weights.items():
+                save_weights(tmp / name, tensors, {"step": step})
+            save_state(tmp / STATE, state, {"step": step})
+        for name in publish:
+            save_weights(self.out / name, weights[name], {"step": step})
+
+    def load_checkpoint(self) -> tuple[dict[str, dict], dict]:
+        return load_checkpoint(self.out)
+
+
+def load_checkpoint(run_dir: str | Path) -> tuple[dict[str, dict], dict]:
+    """-> ({weight file name: tensors}, state) of ``RUN_DIR/checkpoint``; ValueError for anything but
+    safetensors (a pickled file is refused, never unpickled)."""
+    ckpt = Path(run_dir) / CHECKPOINT
+    if not (ckpt / STATE).exists():
+        raise FileNotFoundError(f"{ckpt}: no checkpoint to resume from (missing {STATE})")
+    state, meta = load_state(ckpt / STATE)
+    weights = {p.name: load_weights(p)[0] for p in sorted(ckpt.glob("*.safetensors")) if p.name != STATE}
+    return weights, {**state, "step": int(meta["step"])}
+
+
+def read_run_info(run_dir: str | Path) -> dict | None:
+    """``run.json`` of a run folder, or None when there is none yet."""
+    path = Path(run_dir) / RUN_INFO
+    return read_json(path) if path.exists() else None
+
+
+def lr_schedule(optimizer, name: str, warmup_steps: int, total_steps: int):
+    """The LR schedule of every trainer: diffusers' ``get_scheduler`` (linear warm-up, then ``name``)."""
+    from diffusers.optimization import get_scheduler
+
+    if name not in LR_SCHEDULES:
+        raise ConfigError(f"lr schedule must be one of {LR_SCHEDULES}, got {name!r}")
+    return get_scheduler(name, optimizer, num_warmup_steps=warmup_steps, num_training_steps=total_steps)
+
+
+class _StopRequest:
+    """Turns SIGINT / SIGTERM into a flag the loop reads after each step (main thread only)."""
+
+    def __init__(self):
+        self.signal: int | None = None
+        self._old: dict = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.signal is not None:  # a second Ctrl-C: stop at once
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+
+def train_steps(
+    step_fn,
+    checkpoint_fn,
+    start: int,
+    stop: int,
+    total: int,
+    checkpoint_every: int,
+    desc: str,
+    progress: bool = True,
+) -> int:
+    """Run ``loss = step_fn(step)`` for steps ``start+1 .. stop`` (``step`` counts finished steps),
+    calling ``checkpoint_fn(step)`` every ``checkpoint_every`` steps and at ``stop``.
+
+    A non-finite loss raises ValueError naming the step (the last checkpoint is kept; nothing after it is
+    written). Ctrl-C or SIGTERM finishes the current step, checkpoints it and raises KeyboardInterrupt.
+    Returns the step reached.
+    """
+    from tqdm.auto import tqdm
+
+    step = start
+    bar = tqdm(total=total, initial=start, desc=desc, disable=not progress, dynamic_ncols=True)
+    with _StopRequest() as stop_request, contextlib.closing(bar):
+        while step < stop:
+            loss = float(step_fn(step))
+            if not math.isfinite(loss):
+                raise ValueError(
+                    f"{desc}: training diverged: the loss is {loss} at step {step + 1}; the run is kept at "
+                    "its last checkpoint (lower the learning rate, or check the data)"
+                )
+            step += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+            if step % checkpoint_every == 0 or step == stop:
+                checkpoint_fn(step)
+            if stop_request.signal is not None:
+                if step % checkpoint_every and step != stop:
+                    checkpoint_fn(step)
+                raise KeyboardInterrupt(f"{desc}: interrupted; checkpoint written at step {step}")
+    return step
