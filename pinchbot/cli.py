@@ -2,12 +2,20 @@
 
 Each part of the package registers its own sub-commands (``register(subparsers)``) and imports its
 heavy dependencies only when the command runs, so ``pinchbot --help`` is quick.
+
+Expected failures (bad input, a missing or existing file, a path that cannot be written) are one
+line on stderr, ``pinchbot CMD: error: ...``, exit status 2; ``pinchbot --debug CMD ...`` (or
+``PINCHBOT_DEBUG=1``) shows their traceback too. Anything else is a bug and keeps its traceback.
+A closed output pipe (``pinchbot dataset info X | head``) ends quietly with status 141, as
+``SIGPIPE`` would.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
+import os
 import sys
 
 # Modules that contribute sub-commands, in the order they appear in --help.
@@ -26,10 +34,50 @@ def build_parser() -> argparse.ArgumentParser:
         prog="pinchbot",
         description="PinchBot: pinch pottery with goal-conditioned point-cloud diffusion policies.",
     )
+    parser.add_argument(
+        "--debug", action="store_true", help="show tracebacks of expected errors too (or PINCHBOT_DEBUG=1)"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
     return parser
+
+
+# OS errors that are the user's situation (a path that cannot be read or written), not bugs.
+_EXPECTED_ERRNOS = {
+    errno.EACCES,
+    errno.EPERM,
+    errno.EROFS,
+    errno.ENOENT,
+    errno.ENOTDIR,
+    errno.EISDIR,
+    errno.EEXIST,
+    errno.ENOSPC,
+    errno.EDQUOT,
+    errno.ENAMETOOLONG,
+    errno.ENOTEMPTY,
+    errno.EXDEV,
+    errno.ELOOP,
+}
+
+
+def _expected(e: BaseException) -> bool:
+    if isinstance(e, (ValueError, FileNotFoundError, FileExistsError, PermissionError)):
+        return True
+    return isinstance(e, OSError) and e.errno in _EXPECTED_ERRNOS
+
+
+def _message(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.strerror and e.filename is not None:
+        return f"{e.filename}: {e.strerror}"
+    return str(e)
+
+
+def _broken_pipe() -> int:
+    # Python flushes stdout at exit and would report the broken pipe again: point it at /dev/null.
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    return 141
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,18 +86,29 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    debug = args.debug or os.environ.get("PINCHBOT_DEBUG", "") not in ("", "0")
     try:
-        return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as e:
-        # Bad input: one clear sentence, no traceback.
-        print(f"pinchbot {args.command}: error: {e}", file=sys.stderr)
-        return 2
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()
+        return code
+    except BrokenPipeError:
+        return _broken_pipe()
     except KeyboardInterrupt:
         print(
             f"\npinchbot {args.command}: interrupted; finished work is kept, run again to resume",
             file=sys.stderr,
         )
         return 130
+    except Exception as e:
+        if not _expected(e):
+            raise
+        if debug:
+            import traceback
+
+            traceback.print_exc()
+        # Bad input: one clear sentence, no traceback.
+        print(f"pinchbot {args.command}: error: {_message(e)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -5,7 +5,9 @@ All inputs are clouds (N, 3) in metres; the ``*_mm`` functions return millimetre
 * Chamfer distance (CD): the SUM of the two directional mean nearest-neighbour distances,
   Euclidean (not squared): ``mean_x min_y |x-y| + mean_y min_x |x-y|``.
 * Earth mover's distance (EMD): the mean Euclidean distance under the exact optimal one-to-one
-  matching (scipy's ``linear_sum_assignment``) of two clouds of equal size.
+  matching (scipy's ``linear_sum_assignment``) of two clouds of equal size, at most
+  ``EMD_MAX_POINTS`` (10 000) points each: the dense cost matrix grows as N^2 (20 000 points took
+  24 s and 3.2 GB), so larger clouds are refused with a message (subsample them first).
 * Bowl diameter: twice the radius of the circle about the bowl's vertical axis that contains
   ``fraction`` (default 95 %) of the xy-projected points. The axis is the mean of the
   xy-projected points (the clouds are samples of the clay's visible surface, so for a bowl the mean
@@ -25,6 +27,7 @@ from scipy.spatial.distance import cdist
 from pinchbot.utils.io import validate_cloud
 
 DIAMETER_FRACTION = 0.95
+EMD_MAX_POINTS = 10_000
 # Measured with benchmarks/bench_sim.py: two 2048-point samplings of demonstrator bowls of 8-12 cm.
 SAMPLING_FLOOR_MM = {"cd": 4.2, "emd": 4.0}
 SAMPLING_FLOOR_NOTE = (
@@ -48,6 +51,12 @@ def earth_movers_distance(a, b) -> float:
     b = validate_cloud(b, "cloud b")
     if len(a) != len(b):
         raise ValueError(f"EMD needs clouds of equal size, got {len(a)} and {len(b)} points")
+    if len(a) > EMD_MAX_POINTS:
+        gb = len(a) ** 2 * 8 / 1e9
+        raise ValueError(
+            f"EMD of {len(a)}-point clouds needs a {gb:.1f} GB cost matrix; the limit is {EMD_MAX_POINTS} "
+            "points per cloud: subsample both clouds (e.g. to 2048 points) first"
+        )
     cost = cdist(a, b)
     rows, cols = linear_sum_assignment(cost)
     return float(cost[rows, cols].mean())

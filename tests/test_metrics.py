@@ -50,8 +50,8 @@ def test_diameter_of_a_sampled_ring():
 
 def test_metrics_command_prints_json(tmp_path):
     rng = np.random.default_rng(3)
-    np.save(tmp_path / "a.npy", rng.normal(size=(64, 3)))
-    np.save(tmp_path / "b.npy", rng.normal(size=(64, 3)))
+    np.save(tmp_path / "a.npy", 0.02 * rng.normal(size=(64, 3)))  # a few cm: metres
+    np.save(tmp_path / "b.npy", 0.02 * rng.normal(size=(64, 3)))
     np.save(tmp_path / "bad.npy", rng.normal(size=(64, 2)))
     out = subprocess.run(
         [sys.executable, "-m", "pinchbot.cli", "metrics", str(tmp_path / "a.npy"), str(tmp_path / "b.npy")],

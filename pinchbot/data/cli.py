@@ -1,4 +1,4 @@
-"""Sub-commands: ``import-legacy`` and ``dataset info|show`` (``collect`` lives in ``pinchbot.sim.cli``)."""
+"""Sub-commands: ``import-legacy`` and ``dataset info|show|verify`` (``collect``: ``pinchbot.sim.cli``)."""
 
 from __future__ import annotations
 
@@ -21,19 +21,24 @@ def register(sub) -> None:
     p.add_argument(
         "--n-points", type=int, default=2048, help="points per cloud required (0 = any, but equal)"
     )
-    p.add_argument("--overwrite", action="store_true", help="replace an existing store at --out")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing episode store at --out (never the source folder or other files)",
+    )
     p.set_defaults(func=_import_legacy)
 
     d = sub.add_parser(
         "dataset",
-        help="inspect an episode store (info, show)",
+        help="inspect or check an episode store (info, show, verify)",
         description="Inspect a PinchBot episode store (zarr).",
     )
     dsub = d.add_subparsers(dest="dataset_command", metavar="ACTION")
     info = dsub.add_parser(
         "info",
         help="episodes, lengths, diameters and action ranges",
-        description="Print episodes, lengths, goal diameters and action ranges of a store.",
+        description="Print episodes, lengths, goal diameters and action ranges of a store (of an "
+        "interrupted collect: its finished episodes).",
     )
     info.add_argument("path", help="episode store (PATH.zarr)")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -47,6 +52,15 @@ def register(sub) -> None:
     show.add_argument("--episode", type=int, default=0, help="episode index K (default 0)")
     show.add_argument("--out", default=None, help="PNG path (default: episode_K.png beside the store)")
     show.set_defaults(func=_show)
+    verify = dsub.add_parser(
+        "verify",
+        help="check every chunk of every array against the store's checksums",
+        description="Read every chunk of every array of a store and check its size and CRC-32 against the "
+        "manifest written with it, that it decompresses, and that the values are finite. Exit 0 when the "
+        "store is intact; otherwise a one-line error naming the array and the chunk (exit 2).",
+    )
+    verify.add_argument("path", help="episode store (PATH.zarr)")
+    verify.set_defaults(func=_verify)
     d.set_defaults(func=lambda args: (d.print_help(), 2)[1])
 
 
@@ -72,7 +86,7 @@ def _import_legacy(args) -> int:
 def _info(args) -> int:
     from pinchbot.data.store import EpisodeStore
 
-    s = EpisodeStore(args.path).summary()
+    s = EpisodeStore(args.path, partial=True).summary()
     if args.json:
         print(json.dumps(s, indent=2))
         return 0
@@ -80,6 +94,11 @@ def _info(args) -> int:
         f"{s['path']}: {s['episodes']} episodes, {s['actions']} actions, {s['n_points']} points per cloud, "
         f"sources {s['sources']}"
     )
+    if not s["complete"]:
+        print(
+            f"INCOMPLETE: {s['episodes']} of {s['planned_episodes']} episodes (an interrupted collect; "
+            "run the same command again to resume it)"
+        )
     print(f"lengths: min {s['length_min']}, mean {s['length_mean']:.1f}, max {s['length_max']}")
     d = [x * 100 for x in s["goal_diameter_m"]]
     h = [x * 100 for x in s["initial_height_m"]]
@@ -104,4 +123,14 @@ def _show(args) -> int:
     out = args.out or str(Path(args.path).with_name(f"{Path(args.path).stem}_episode_{args.episode}.png"))
     plot_episode(store.episode(args.episode), out, title=f"{Path(args.path).name} episode {args.episode}")
     print(f"wrote {out}")
+    return 0
+
+
+def _verify(args) -> int:
+    from pinchbot.data.store import verify_store
+
+    r = verify_store(args.path)
+    state = "complete" if r["complete"] else "INCOMPLETE (an interrupted collect)"
+    how = "size, CRC-32 and values" if r["checksums"] else "presence and values (no checksums: version 1)"
+    print(f"{r['path']}: OK, {r['episodes']} episodes, {state}; {r['chunks_checked']} chunks checked ({how})")
     return 0

@@ -28,6 +28,7 @@ import numpy as np
 
 from pinchbot.data.episode import Episode
 from pinchbot.frames import N_POINTS, reference_rx_step, reference_rz_window
+from pinchbot.utils.io import check_cloud_units
 
 CLOUD_RE = re.compile(r"^unnormalized_pointcloud(\d+)\.npy$")
 ACTION_RE = re.compile(r"^action7d_unnormalized(\d+)\.npy$")
@@ -112,6 +113,10 @@ def read_legacy_trajectory(
             raise LegacyFormatError(f"{path}: cloud of shape {c.shape}, other clouds have {clouds[0].shape}")
         if not np.issubdtype(c.dtype, np.number) or not np.all(np.isfinite(c)):
             raise LegacyFormatError(f"{path}: cloud holds NaN/inf or non-numbers")
+        try:
+            check_cloud_units(c, str(path), in_workspace=True)
+        except ValueError as e:
+            raise LegacyFormatError(str(e)) from None
         clouds.append(c.astype(np.float32))
     raw = []
     for j in range(n_actions):
@@ -129,9 +134,7 @@ def read_legacy_trajectory(
     meta_path = folder / META_NAME
     info = {"legacy_folder": folder.name}
     if meta_path.exists():
-        meta = json.loads(meta_path.read_text())
-        height, diameter = float(meta["initial_height_m"]), float(meta["goal_diameter_m"])
-        seed, source = int(meta.get("seed", -1)), str(meta.get("source", source))
+        height, diameter, seed, source = _read_meta(meta_path, source)
     else:
         from pinchbot.metrics import bowl_diameter
 
@@ -140,6 +143,12 @@ def read_legacy_trajectory(
         diameter = float(bowl_diameter(clouds[-1]))
         seed = -1
         info.update({"initial_height_estimated": True, "goal_diameter_measured": True})
+    for what, value in (("initial height", height), ("goal diameter", diameter)):
+        if not 0.0 < value < _MAX_SIZE_M:
+            raise LegacyFormatError(
+                f"{meta_path if meta_path.exists() else folder}: {what} {value * 100:.4g} cm is implausible "
+                f"(expected 0..{_MAX_SIZE_M * 100:.0f} cm); are the clouds or the meta in millimetres?"
+            )
     ep = Episode(
         clouds=clouds,
         actions=actions.astype(np.float32),
@@ -162,6 +171,30 @@ def read_legacy_trajectory(
         "goal_diameter_m": diameter,
     }
     return ep, report
+
+
+_MAX_SIZE_M = 0.5  # no clay cylinder or bowl is half a metre tall or wide
+
+
+def _read_meta(path: Path, source: str) -> tuple[float, float, int, str]:
+    """(initial height [m], goal diameter [m], seed, source) from ``pinchbot_meta.json``."""
+    try:
+        meta = json.loads(path.read_text())
+    except ValueError as e:
+        raise LegacyFormatError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise LegacyFormatError(f"{path}: expected a JSON object, got {type(meta).__name__}")
+    missing = [k for k in ("initial_height_m", "goal_diameter_m") if k not in meta]
+    if missing:
+        raise LegacyFormatError(f"{path}: missing {', '.join(missing)} (metres)")
+    try:
+        height, diameter = float(meta["initial_height_m"]), float(meta["goal_diameter_m"])
+        seed, source = int(meta.get("seed", -1)), str(meta.get("source", source))
+    except (TypeError, ValueError) as e:
+        raise LegacyFormatError(f"{path}: malformed value ({e})") from None
+    if source not in ("sim", "real"):
+        raise LegacyFormatError(f"{path}: source must be 'sim' or 'real', got {source!r}")
+    return height, diameter, seed, source
 
 
 def legacy_trajectory_folders(src_dir: str | Path) -> list[Path]:
@@ -187,14 +220,16 @@ def import_legacy(
     """Convert a legacy folder into an episode store at ``out``; returns one report per trajectory.
 
     An error names the file; with ``skip_bad`` it becomes a warning and the trajectory is skipped
-    (its report has ``"skipped": reason``). At least one trajectory must import.
+    (its report has ``"skipped": reason``). At least one trajectory must import. Clouds must be in
+    metres in the robot base frame (a millimetre cloud is an error saying so). ``out`` may not be
+    ``src_dir`` or lie inside it, and ``overwrite`` replaces only an episode store.
     """
     from pinchbot.data.store import EpisodeStoreWriter
 
     log = log or (lambda s: None)
     reports = []
     writer = EpisodeStoreWriter(
-        out, attrs={"imported_from": str(Path(src_dir).resolve())}, overwrite=overwrite
+        out, attrs={"imported_from": str(Path(src_dir).resolve())}, overwrite=overwrite, inputs=[src_dir]
     )
     try:
         for folder in legacy_trajectory_folders(src_dir):

@@ -14,34 +14,56 @@ Layout (zarr format 2, so DP / DP3 readers open it; R = sum over episodes of T_k
     meta/initial_height_m, meta/goal_diameter_m (E,) float64; meta/seed (E,) int64;
     meta/source_code   (E,)      uint8    index into attrs["source_codes"] ("sim", "real")
 
-Root attributes: ``format``, ``version``, ``frames`` / ``units`` (text), ``n_points``,
-``episode_info`` (each episode's ``info`` dict, JSON) and ``complete``. Keeping one row per state
-keeps a single ``episode_ends`` meaningful for clouds and actions alike; DP-style loaders that ignore
-``action_valid`` see the final state paired with a repeat of the last action (their own padding rule).
+Root attributes (``.zattrs``, the store's commit record): ``format`` ("pinchbot-episodes", also the
+marker that lets ``--overwrite`` replace it), ``version`` (2), ``frames`` / ``units`` (text),
+``n_points``, ``rows``, ``n_episodes``, ``episodes`` (the meta columns as lists), ``episode_info``
+(each episode's ``info`` dict), ``chunks`` (the manifest: ``[nbytes, crc32]`` of every chunk file of
+every array, by array name), ``complete``, and for a durable collection its ``plan``.
 
-Writes are atomic: everything goes into a hidden temporary sibling (``.NAME.*.tmp``) whose root
-attribute ``complete`` is set last, and only then is it renamed to ``path``. A killed writer leaves
-no ``path`` at all, and the temporary folder is refused by the reader as incomplete.
+Keeping one row per state keeps a single ``episode_ends`` meaningful for clouds and actions alike;
+DP-style loaders that ignore ``action_valid`` see the final state paired with a repeat of the last
+action (their own padding rule).
+
+Writing (``pinchbot.data.store_writer``) is atomic (a hidden ``.NAME.*.tmp`` renamed into place at
+the end) or durable (``pinchbot collect``: every finished episode committed, resumable).
+
+Stores verify themselves: opening checks that every chunk file of every array exists with the size
+in the manifest (cheap: one ``stat`` per chunk); reading checks each chunk's CRC-32 before
+decompressing it; ``verify_store`` / ``pinchbot dataset verify`` reads everything. A damaged store
+is a ``DamagedStoreError`` naming the array and the chunk, never zeros and never a crash. Version-1
+stores (no manifest) are checked for missing chunks only.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
-from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
+from pinchbot.data.chunks import ChunkedArray, DamagedStoreError
 from pinchbot.data.episode import Episode
-from pinchbot.frames import HOME_ACTION, PHYSICAL_ACTION_DIM
+from pinchbot.utils.io import prepare_output
 
 STORE_FORMAT = "pinchbot-episodes"
-STORE_VERSION = 1
+STORE_VERSION = 2
 SOURCE_CODES = ("sim", "real")
-_CHUNK_ROWS = 64
+# name -> (row shape ("N" = points per cloud), chunk rows, dtype)
+DATA_ARRAYS = {
+    "data/point_cloud": (("N", 3), 64, "float32"),
+    "data/action": ((7,), 1024, "float32"),
+    "data/action_valid": ((), 4096, "bool"),
+    "data/state": ((8,), 1024, "float32"),
+}
+META_ARRAYS = {
+    "episode_ends": "int64",
+    "initial_height_m": "float64",
+    "goal_diameter_m": "float64",
+    "seed": "int64",
+    "source_code": "uint8",
+}
+STORE_MARKER = (".zattrs", {"format": STORE_FORMAT})
+STORE_NAMES = (".zgroup", ".zattrs", "data", "meta")
 
 DEFAULT_ATTRS = {
     "frames": "robot base frame, z up; clay stage centre (0.630, -0.0054) m; Euler 'xyz' relative to "
@@ -61,241 +83,119 @@ class IncompleteStoreError(ValueError):
     """The store was not finished (interrupted write) or is not a PinchBot episode store."""
 
 
-class EpisodeStoreWriter:
-    """Stream episodes into a new store; nothing appears at ``path`` until ``finish()``.
-
-    ``EpisodeStoreWriter(path, attrs=None, overwrite=False)``; ``.add(episode)`` appends one episode;
-    ``.finish() -> Path`` marks the store complete and renames it into place; ``.abort()`` removes the
-    temporary folder. Usable as a context manager (finishes on success, aborts on error).
-    """
-
-    def __init__(self, path: str | Path, attrs: dict | None = None, overwrite: bool = False):
-        import zarr
-
-        self.path = Path(path)
-        if self.path.exists() and not overwrite:
-            raise FileExistsError(
-                f"{self.path}: already exists (pass overwrite=True / --overwrite to replace it)"
-            )
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = Path(tempfile.mkdtemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp"))
-        self._root = zarr.open_group(str(self._tmp), mode="w", zarr_format=2)
-        attrs_all = {**DEFAULT_ATTRS, **(attrs or {})}
-        self._root.attrs.update(
-            {
-                **attrs_all,
-                "format": STORE_FORMAT,
-                "version": STORE_VERSION,
-                "complete": False,
-                "source_codes": list(SOURCE_CODES),
-            }
-        )
-        self._data = self._root.require_group("data")
-        self._meta = self._root.require_group("meta")
-        self._n_points: int | None = None
-        self._rows = 0
-        self._ends: list[int] = []
-        self._heights: list[float] = []
-        self._diameters: list[float] = []
-        self._seeds: list[int] = []
-        self._sources: list[int] = []
-        self._infos: list[dict] = []
-        self._done = False
-
-    def _create_arrays(self, n_points: int) -> None:
-        self._data.create_array(
-            "point_cloud", shape=(0, n_points, 3), chunks=(_CHUNK_ROWS, n_points, 3), dtype="float32"
-        )
-        self._data.create_array(
-            "action", shape=(0, PHYSICAL_ACTION_DIM), chunks=(1024, PHYSICAL_ACTION_DIM), dtype="float32"
-        )
-        self._data.create_array("action_valid", shape=(0,), chunks=(4096,), dtype="bool")
-        self._data.create_array("state", shape=(0, 8), chunks=(1024, 8), dtype="float32")
-
-    def add(self, ep: Episode) -> None:
-        """Append one episode (its T+1 clouds, T actions and meta)."""
-        if self._done:
-            raise RuntimeError(f"{self.path}: writer already finished or aborted")
-        if not isinstance(ep, Episode):
-            raise TypeError(f"EpisodeStoreWriter.add expects an Episode, got {type(ep).__name__}")
-        n = ep.clouds.shape[1]
-        if self._n_points is None:
-            self._n_points = n
-            self._create_arrays(n)
-        elif n != self._n_points:
-            raise ValueError(
-                f"episode {len(self._ends)}: clouds have {n} points, the store holds {self._n_points}"
-            )
-        t = ep.length
-        if t < 1:
-            raise ValueError(f"episode {len(self._ends)}: needs at least one action")
-        actions = np.concatenate([ep.actions, ep.actions[-1:]], axis=0)
-        valid = np.ones(t + 1, dtype=bool)
-        valid[-1] = False
-        state = np.empty((t + 1, 8), dtype=np.float32)
-        state[0] = HOME_ACTION
-        state[1:, :7] = ep.actions
-        state[1:, 7] = -1.0
-        r0, r1 = self._rows, self._rows + t + 1
-        for name, values in (
-            ("point_cloud", ep.clouds),
-            ("action", actions),
-            ("action_valid", valid),
-            ("state", state),
-        ):
-            arr = self._data[name]
-            arr.resize((r1, *arr.shape[1:]))
-            arr[r0:r1] = values
-        self._rows = r1
-        self._ends.append(r1)
-        self._heights.append(float(ep.initial_height_m))
-        self._diameters.append(float(ep.goal_diameter_m))
-        self._seeds.append(int(ep.seed))
-        self._sources.append(SOURCE_CODES.index(ep.source))
-        self._infos.append(json.loads(json.dumps(ep.info, default=_json_default)))
-
-    def finish(self) -> Path:
-        """Write meta, mark complete, rename into place (replacing an old store only now)."""
-        if self._done:
-            raise RuntimeError(f"{self.path}: writer already finished or aborted")
-        if not self._ends:
-            self.abort()
-            raise ValueError(f"{self.path}: no episodes were added; refusing to write an empty store")
-        for name, values, dtype in (
-            ("episode_ends", self._ends, "int64"),
-            ("initial_height_m", self._heights, "float64"),
-            ("goal_diameter_m", self._diameters, "float64"),
-            ("seed", self._seeds, "int64"),
-            ("source_code", self._sources, "uint8"),
-        ):
-            arr = np.asarray(values, dtype=dtype)
-            self._meta.create_array(name, shape=arr.shape, chunks=(max(len(arr), 1),), dtype=dtype)[:] = arr
-        self._root.attrs.update(
-            {
-                "n_points": int(self._n_points),
-                "episode_info": self._infos,
-                "n_episodes": len(self._ends),
-                "complete": True,
-            }
-        )
-        if self.path.exists():
-            old = self.path.with_name(f".{self.path.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(self.path, old)
-            os.replace(self._tmp, self.path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(self._tmp, self.path)
-        self._done = True
-        return self.path
-
-    def abort(self) -> None:
-        self._done = True
-        shutil.rmtree(self._tmp, ignore_errors=True)
-
-    def __len__(self) -> int:
-        return len(self._ends)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None and not self._done:
-            self.finish()
-        elif not self._done:
-            self.abort()
-        return False
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    return str(o)
-
-
-def write_episodes(
-    path: str | Path,
-    episodes: Iterable[Episode],
-    attrs: dict | None = None,
-    progress: bool = False,
-    overwrite: bool = True,
-) -> Path:
-    """Write ``episodes`` to a new store at ``path`` atomically; returns ``path``."""
-    items = episodes
-    if progress:
-        from tqdm import tqdm
-
-        items = tqdm(episodes, desc=f"writing {Path(path).name}", unit="episode")
-    writer = EpisodeStoreWriter(path, attrs=attrs, overwrite=overwrite)
+def read_record(path: str | Path) -> dict | None:
+    """The root ``.zattrs`` of a store folder (None if there is none or it is not JSON)."""
     try:
-        for ep in items:
-            writer.add(ep)
-    except BaseException:
-        writer.abort()
-        raise
-    return writer.finish()
+        rec = json.loads((Path(path) / ".zattrs").read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) else None
+
+
+def prepare_store_output(path: str | Path, overwrite: bool, inputs=()) -> bool:
+    """``utils.io.prepare_output`` for an episode store: only a PinchBot store is replaced."""
+    return prepare_output(path, overwrite=overwrite, marker=STORE_MARKER, inputs=inputs, allowed=STORE_NAMES)
 
 
 class EpisodeStore:
-    """Read access to a complete store: ``len(store)``, ``store.episode(k)``, ``store.summary()``."""
+    """Read access to a store: ``len(store)``, ``store.episode(k)``, ``store.summary()``.
 
-    def __init__(self, path: str | Path):
-        import zarr
+    ``EpisodeStore(path, partial=False)``: an incomplete store (an interrupted write) is refused
+    unless ``partial``, which reads the episodes committed so far (durable collections). Opening
+    checks every chunk's presence and size; reading checks its CRC-32 (module docstring).
+    """
 
+    def __init__(self, path: str | Path, partial: bool = False):
         self.path = Path(path)
         if not self.path.exists():
             raise FileNotFoundError(f"{self.path}: no such episode store")
-        try:
-            root = zarr.open_group(str(self.path), mode="r")
-        except Exception as e:  # zarr raises several types for non-stores
-            raise IncompleteStoreError(f"{self.path}: not a zarr store ({e})") from e
-        attrs = dict(root.attrs)
+        if not self.path.is_dir():
+            raise IncompleteStoreError(f"{self.path}: not an episode store (a file, not a zarr folder)")
+        attrs = read_record(self.path)
+        if attrs is None:
+            raise IncompleteStoreError(f"{self.path}: not a zarr store (no readable .zattrs)")
         if attrs.get("format") != STORE_FORMAT:
             raise IncompleteStoreError(
                 f"{self.path}: not a PinchBot episode store (format={attrs.get('format')!r})"
             )
-        if attrs.get("complete") is not True:
+        self.complete = attrs.get("complete") is True
+        if not self.complete and not (partial and "plan" in attrs):
+            plan = attrs.get("plan")
+            if plan is not None:
+                done, total = attrs.get("n_episodes", 0), plan.get("episodes", "?")
+                raise IncompleteStoreError(
+                    f"{self.path}: the store is incomplete: {done} of {total} "
+                    "episodes (an interrupted `pinchbot collect`); run the same command again to resume it"
+                )
             raise IncompleteStoreError(
                 f"{self.path}: the store is incomplete (its write was interrupted); write it again"
             )
+        self.attrs = attrs
+        self.version = int(attrs.get("version", 1))
+        self._manifest = attrs.get("chunks") if self.version >= 2 else None
+        self._pending = attrs.get("pending") or {}
         try:
-            self._ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
-            self._meta = {
-                k: np.asarray(root[f"meta/{k}"][:])
-                for k in ("initial_height_m", "goal_diameter_m", "seed", "source_code")
-            }
-            self._arrays = {k: root[f"data/{k}"] for k in ("point_cloud", "action", "action_valid", "state")}
+            self._arrays = {k.split("/")[1]: ChunkedArray(self.path, k) for k in DATA_ARRAYS}
         except KeyError as e:
-            raise IncompleteStoreError(f"{self.path}: missing array {e}") from e
+            raise DamagedStoreError(f"{self.path}: .zarray of {e} is malformed") from e
+        self.check_chunks(self._arrays.values(), self._rows_from_record())
+        if self.complete:
+            meta_arrays = [ChunkedArray(self.path, f"meta/{k}") for k in META_ARRAYS]
+            self.check_chunks(meta_arrays, None)
+            self._meta = {a.name.split("/")[1]: self._read(a, 0, a.rows) for a in meta_arrays}
+        else:
+            self._meta = {k: np.asarray(attrs["episodes"][k], dtype=dt) for k, dt in META_ARRAYS.items()}
+        self._ends = np.asarray(self._meta.pop("episode_ends"), dtype=np.int64)
+        if not self.complete and attrs.get("n_episodes") is not None:
+            self._ends = self._ends[: int(attrs["n_episodes"])]
         rows = int(self._ends[-1]) if len(self._ends) else 0
         for k, arr in self._arrays.items():
-            if arr.shape[0] != rows:
-                raise IncompleteStoreError(
-                    f"{self.path}: data/{k} has {arr.shape[0]} rows, episode_ends says {rows}"
+            if arr.rows < rows or (self.complete and arr.rows != rows):
+                raise DamagedStoreError(
+                    f"{self.path}: data/{k} has {arr.rows} rows, episode_ends says {rows}"
                 )
+        self._rows = rows
         if np.any(np.diff(np.concatenate([[0], self._ends])) < 2):
-            raise IncompleteStoreError(
+            raise DamagedStoreError(
                 f"{self.path}: meta/episode_ends is not increasing by >= 2 rows per episode"
             )
-        self.attrs = attrs
         self._source_codes = tuple(attrs.get("source_codes", SOURCE_CODES))
         self._cache: dict[str, np.ndarray] = {}
+
+    def _rows_from_record(self) -> int | None:
+        return int(self.attrs["rows"]) if self.version >= 2 and not self.complete else None
+
+    def check_chunks(self, arrays, rows: int | None) -> None:
+        """Every chunk of ``arrays`` (up to ``rows`` rows, default their shape) present, of the right size."""
+        for arr in arrays:
+            n = arr.n_chunks(arr.rows if rows is None else rows)
+            man = None if self._manifest is None else self._manifest.get(arr.name)
+            if self._manifest is not None and (man is None or len(man) < n):
+                raise DamagedStoreError(
+                    f"{self.path}: the manifest lists no checksums for all chunks of {arr.name}"
+                )
+            pend = self._pending.get(arr.name, {})
+            for i in range(n):
+                alt = [pend[str(i)]] if str(i) in pend else ()
+                arr.check_present(i, None if man is None else man[i], alt)
+
+    def _read(self, arr: ChunkedArray, start: int, stop: int) -> np.ndarray:
+        man = None if self._manifest is None else self._manifest.get(arr.name)
+        return arr.read_rows(start, stop, man, self._pending.get(arr.name))
 
     def __len__(self) -> int:
         return len(self._ends)
 
     def _array(self, name: str) -> np.ndarray:
         if name not in self._cache:
-            self._cache[name] = np.asarray(self._arrays[name][:])
+            self._cache[name] = self._read(self._arrays[name], 0, self._rows)
         return self._cache[name]
 
     def _rows_of(self, name: str, sl: slice) -> np.ndarray:
         """Rows of one array: from memory once everything was read, else only the chunks needed."""
         if name in self._cache:
             return self._cache[name][sl]
-        return np.asarray(self._arrays[name][sl])
+        return self._read(self._arrays[name], sl.start, sl.stop)
 
     def rows(self, k: int) -> slice:
         if not -len(self) <= k < len(self):
@@ -325,27 +225,67 @@ class EpisodeStore:
 
     def summary(self) -> dict:
         """Counts, lengths, diameters and action ranges, for ``pinchbot dataset info``."""
+        if not len(self):
+            raise IncompleteStoreError(f"{self.path}: no finished episode yet")
         lengths = np.diff(np.concatenate([[0], self._ends])) - 1
         actions = self._array("action")[self._array("action_valid")]
-        sources = [self._source_codes[int(c)] for c in self._meta["source_code"]]
+        sources = [self._source_codes[int(c)] for c in self._meta["source_code"][: len(self)]]
+        plan = self.attrs.get("plan") or {}
         return {
             "path": str(self.path),
+            "complete": self.complete,
+            "planned_episodes": plan.get("episodes", len(self)),
             "episodes": len(self),
             "actions": int(lengths.sum()),
-            "n_points": int(self.attrs.get("n_points", self._arrays["point_cloud"].shape[1])),
+            "n_points": int(self.attrs.get("n_points", self._arrays["point_cloud"].row_shape[0])),
             "length_min": int(lengths.min()),
             "length_mean": float(lengths.mean()),
             "length_max": int(lengths.max()),
             "lengths": lengths.tolist(),
-            "goal_diameter_m": self._meta["goal_diameter_m"].tolist(),
-            "initial_height_m": self._meta["initial_height_m"].tolist(),
+            "goal_diameter_m": self._meta["goal_diameter_m"][: len(self)].tolist(),
+            "initial_height_m": self._meta["initial_height_m"][: len(self)].tolist(),
             "sources": {s: sources.count(s) for s in sorted(set(sources))},
             "action_min": actions.min(axis=0).tolist(),
             "action_max": actions.max(axis=0).tolist(),
             "action_names": list(DEFAULT_ATTRS["action_names"]),
         }
 
+    def verify(self) -> dict:
+        """Read and check every chunk of every array (CRC-32, decompression, finite values)."""
+        arrays = list(self._arrays.values())
+        if self.complete:
+            arrays += [ChunkedArray(self.path, f"meta/{k}") for k in META_ARRAYS]
+        checked = 0
+        for arr in arrays:
+            rows = arr.rows if arr.name.startswith("meta/") else self._rows
+            values = self._read(arr, 0, rows)
+            checked += arr.n_chunks(rows)
+            if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
+                raise DamagedStoreError(f"{self.path}: {arr.name} holds NaN/inf values")
+        return {
+            "path": str(self.path),
+            "complete": self.complete,
+            "episodes": len(self),
+            "chunks_checked": checked,
+            "checksums": self._manifest is not None,
+        }
+
 
 def read_episodes(path: str | Path) -> list[Episode]:
     """All episodes of a complete store (raises ``IncompleteStoreError`` for an interrupted write)."""
     return EpisodeStore(path).episodes()
+
+
+def verify_store(path: str | Path, partial: bool = True) -> dict:
+    """Full check of a store; raises ``DamagedStoreError`` naming the first damaged array and chunk."""
+    return EpisodeStore(path, partial=partial).verify()
+
+
+def __getattr__(name: str):
+    # The writer lives in store_writer (it imports this module); ``from pinchbot.data.store import
+    # EpisodeStoreWriter, write_episodes`` keeps working.
+    if name in ("EpisodeStoreWriter", "write_episodes"):
+        from pinchbot.data import store_writer
+
+        return getattr(store_writer, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

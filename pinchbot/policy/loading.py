@@ -30,7 +30,9 @@ def load_policy(run_dir: str | Path, device: str = "cpu", seed: int = 0, weights
     from pinchbot.policy.modeling import PolicyModel
     from pinchbot.policy.policy import PinchBotPolicy
     from pinchbot.utils.checkpoint import load_state_dict_checked, load_weights
+    from pinchbot.utils.device import resolve_device
 
+    device = resolve_device(device, flag="load_policy: device")
     if weights not in ("ema", "raw"):
         raise ValueError(f"load_policy: weights must be 'ema' or 'raw', got {weights!r}")
     run = Path(run_dir)

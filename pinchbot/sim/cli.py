@@ -5,13 +5,17 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def _floats_cm(text: str | None) -> list[float] | None:
-    if not text:
+def _floats_cm(text: str | None, flag: str) -> list[float] | None:
+    """``"7,9.5"`` (cm) -> [0.07, 0.095] (m); None when the flag was not given."""
+    if text is None:
         return None
     try:
-        return [float(v) / 100.0 for v in text.split(",") if v.strip()]
-    except ValueError as e:
-        raise ValueError(f"expected comma-separated numbers in cm, got {text!r}") from e
+        values = [float(v) / 100.0 for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"{flag} expects comma-separated numbers in cm, got {text!r}") from None
+    if not values:
+        raise ValueError(f"{flag} expects at least one number in cm, got {text!r}")
+    return values
 
 
 def register(sub) -> None:
@@ -19,16 +23,28 @@ def register(sub) -> None:
         "collect",
         help="run the scripted demonstrator and store the episodes (zarr)",
         description="Run the scripted demonstrator in the clay simulator and write the episodes to a zarr "
-        "episode store (atomically: an interrupted collect leaves no store). Episode i uses seed S+i; its "
-        "diameter and height cycle through --diameters / --heights, or are drawn uniformly (seeded).",
+        "episode store. Every finished episode is committed: an interrupted collect keeps them, and running "
+        "the same command again resumes it (the result is the same store as an uninterrupted run). Episode i "
+        "uses seed S+i; its diameter and height cycle through --diameters-cm / --heights-cm, or are drawn "
+        "uniformly (seeded). --overwrite replaces only an episode store, never a folder with other files.",
     )
     p.add_argument("--episodes", type=int, required=True, help="number of demonstrations")
     p.add_argument("--out", required=True, help="output store, e.g. demos.zarr")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
-    p.add_argument("--diameters", help="bowl diameters in cm, comma-separated (default: uniform 7-12)")
-    p.add_argument("--heights", help="initial cylinder heights in cm, comma-separated (default: uniform 5-8)")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing store")
+    p.add_argument(
+        "--diameters-cm",
+        "--diameters",
+        dest="diameters_cm",
+        help="bowl diameters in cm (7-12), comma-separated (default: uniform 7-12 cm)",
+    )
+    p.add_argument(
+        "--heights-cm",
+        "--heights",
+        dest="heights_cm",
+        help="initial cylinder heights in cm (5-8), comma-separated (default: uniform 5-8 cm)",
+    )
+    p.add_argument("--workers", type=int, default=1, help="parallel processes, >= 1 (default 1)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing episode store")
     p.set_defaults(func=_collect)
 
     r = sub.add_parser(
@@ -40,8 +56,22 @@ def register(sub) -> None:
     r.add_argument("source", nargs="?", help="cloud file or episode store (default: a new demonstration)")
     r.add_argument("--episode", type=int, default=0, help="episode index in a store (default 0)")
     r.add_argument("--out", default="render", help="output folder (default ./render)")
-    r.add_argument("--diameter", type=float, default=10.0, help="bowl diameter [cm] for a new demonstration")
-    r.add_argument("--height", type=float, default=6.0, help="cylinder height [cm] for a new demonstration")
+    r.add_argument(
+        "--diameter-cm",
+        "--diameter",
+        dest="diameter_cm",
+        type=float,
+        default=10.0,
+        help="bowl diameter in cm for a new demonstration (default 10)",
+    )
+    r.add_argument(
+        "--height-cm",
+        "--height",
+        dest="height_cm",
+        type=float,
+        default=6.0,
+        help="cylinder height in cm for a new demonstration (default 6)",
+    )
     r.add_argument("--seed", type=int, default=0)
     r.set_defaults(func=_render)
 
@@ -51,12 +81,14 @@ def _collect(args) -> int:
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
     path = collect_demonstrations(
         args.out,
         args.episodes,
         args.seed,
-        _floats_cm(args.diameters),
-        _floats_cm(args.heights),
+        _floats_cm(args.diameters_cm, "--diameters-cm"),
+        _floats_cm(args.heights_cm, "--heights-cm"),
         workers=args.workers,
         overwrite=args.overwrite,
     )
@@ -73,7 +105,7 @@ def _render(args) -> int:
     if args.source is None:
         from pinchbot.sim.demonstrator import demonstrate
 
-        ep = demonstrate(args.height / 100, args.diameter / 100, args.seed)
+        ep = demonstrate(args.height_cm / 100, args.diameter_cm / 100, args.seed)
     elif Path(args.source).suffix in (".npy", ".ply"):
         from pinchbot.utils.io import load_cloud
 

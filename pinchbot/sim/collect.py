@@ -37,7 +37,15 @@ def collect_demonstrations(
     overwrite: bool = False,
     progress: bool = True,
 ) -> Path:
-    """Run ``n`` demonstrations and write them atomically to the zarr store ``out``."""
+    """Run ``n`` demonstrations into the zarr store ``out``, committing each finished episode.
+
+    A killed collection leaves ``out`` readable up to its last finished episode
+    (``EpisodeStore(out, partial=True)``); calling again with the same arguments resumes it and
+    ends with the same store as an uninterrupted run. ``overwrite`` replaces only an episode store
+    (moved aside to ``.NAME.old`` until the new one is complete).
+    """
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     from tqdm import tqdm
 
     from pinchbot.data.store import EpisodeStoreWriter
@@ -51,8 +59,11 @@ def collect_demonstrations(
                 f"heights must be in 5-8 cm and diameters in 7-12 cm, got {h * 100:.1f} / {d * 100:.1f} cm"
             )
     attrs = {"collected_by": "pinchbot collect (scripted demonstrator)", "collect_seed": seed}
-    writer = EpisodeStoreWriter(out, attrs=attrs, overwrite=overwrite)
-    bar = tqdm(total=n, desc="demonstrations", unit="ep", disable=not progress)
+    # Durable: every finished episode is committed; the same command resumes after the last one.
+    plan = {"episodes": n, "jobs": [list(j) for j in jobs]}
+    writer = EpisodeStoreWriter(out, attrs=attrs, overwrite=overwrite, plan=plan)
+    jobs = jobs[writer.resumed :]
+    bar = tqdm(total=n, initial=writer.resumed, desc="demonstrations", unit="ep", disable=not progress)
     try:
         if workers > 1:
             import multiprocessing as mp

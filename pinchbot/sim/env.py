@@ -14,8 +14,10 @@ The episode terminates when the executed action's gamma exceeds ``gamma_threshol
 is truncated after ``max_steps`` (100) actions. Reward: minus the Chamfer distance to the goal [mm].
 
 ``reset(seed=..., options={...})`` options: ``height_m`` (initial cylinder, 5-8 cm; default 6 cm),
-and a goal: ``goal_cloud`` (N, 3) [m], or ``goal_diameter_m`` (7-12 cm: the final state of a
-demonstrator run, with ``goal_seed``, default 0, from a 6 cm cylinder, cached). Default goal: 10 cm.
+and a goal: ``goal_cloud`` (N, 3) [m] in the robot base frame (checked by
+``utils.io.check_cloud_units``: a cloud in millimetres is refused), or ``goal_diameter_m``
+(7-12 cm: the final state of a demonstrator run, with ``goal_seed``, default 0, from a 6 cm
+cylinder, cached). Default goal: 10 cm.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from gymnasium import spaces
 from pinchbot.frames import HOME_ACTION, N_POINTS, WORKSPACE_HIGH, WORKSPACE_LOW
 from pinchbot.metrics import chamfer_mm
 from pinchbot.sim.world import ClayWorld, SimConfig, validate_action
-from pinchbot.utils.io import validate_cloud
+from pinchbot.utils.io import check_cloud_units
 
 DEFAULT_HEIGHT_M = 0.06
 DEFAULT_GOAL_DIAMETER_M = 0.10
@@ -99,7 +101,7 @@ class PinchPotEnv(gym.Env):
         # runs with one seed observe the same clouds), else drawn from the env's generator.
         self.world.reset(height, seed=seed if seed is not None else int(self.np_random.integers(2**31)))
         if options.get("goal_cloud") is not None:
-            goal = validate_cloud(options["goal_cloud"], "goal_cloud")
+            goal = check_cloud_units(options["goal_cloud"], "goal_cloud", in_workspace=True)
             if len(goal) != self.n_points:
                 idx = self.np_random.choice(len(goal), self.n_points, replace=len(goal) < self.n_points)
                 goal = goal[idx]
