@@ -132,11 +132,6 @@ class ChunkedArray:
         self.write_encoded(i, data)
         return checksum(data)
 
-    def remove_stray_temporaries(self) -> None:
-        """Remove ``.KEY.*.tmp`` files a killed chunk write left behind."""
-        for p in self.path.glob(".*.tmp"):
-            p.unlink(missing_ok=True)
-
     def check_present(self, i: int, expected: list | None, alternatives=()) -> None:
         """Cheap check: chunk ``i`` exists with the recorded size (any of ``alternatives`` too)."""
         p = self.chunk_path(i)

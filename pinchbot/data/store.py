@@ -220,7 +220,8 @@ class EpisodeStore:
         )
 
     def episodes(self) -> list[Episode]:
-        self._array("point_cloud"), self._array("action")  # one sequential read of everything
+        for name in self._arrays:  # one sequential read of everything, every chunk checked
+            self._array(name)
         return [self.episode(k) for k in range(len(self))]
 
     def summary(self) -> dict:

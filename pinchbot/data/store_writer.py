@@ -6,8 +6,9 @@
 * ``EpisodeStoreWriter(path, plan={...})`` (durable, used by ``pinchbot collect``) writes at
   ``path`` itself and commits every episode: after ``add`` returns, a SIGKILL leaves a store that
   ``EpisodeStore(path, partial=True)`` reads up to that episode. A later writer with the same
-  ``plan`` resumes it (``writer.resumed`` episodes are already there) and ends with the same arrays
-  as an uninterrupted run. A store it replaces (``overwrite``) is moved aside to ``.NAME.old``
+  ``plan`` resumes it (``writer.resumed`` episodes are already there; all of them when it had
+  finished, and then ``finish()`` just returns) and ends with the same arrays as an uninterrupted
+  run. A store it replaces (``overwrite``) is moved aside to ``.NAME.old``
   until the new one is complete.
 
 A commit is the root ``.zattrs`` written atomically (temporary file + fsync + rename) after the
@@ -42,7 +43,6 @@ from pinchbot.data.store import (
 from pinchbot.frames import HOME_ACTION
 from pinchbot.utils.io import (
     atomic_write_json,
-    default_mode,
     install_dir,
     make_temp_dir,
     move_aside,
@@ -78,19 +78,16 @@ class EpisodeStoreWriter:
         self.resumed = 0
         self._done = False
         self._pending: dict = {}
+        self._finished_before = False
         old = read_record(self.path) if self.durable and self.path.is_dir() else None
-        if old is not None and old.get("complete") is False and old.get("plan") == self.plan:
+        if old is not None and old.get("format") == STORE_FORMAT and old.get("plan") == self.plan:
+            if old.get("complete") is True:  # the same durable write finished before: nothing to do
+                self.resumed, self._done, self._finished_before = int(old.get("n_episodes", 0)), True, True
+                return
             self._resume(old)
             return
         replacing = prepare_store_output(self.path, overwrite=overwrite, inputs=inputs)
-        if self.durable:
-            if replacing:
-                move_aside(self.path)
-            self.path.mkdir(parents=True)
-            os.chmod(self.path, default_mode(is_dir=True))
-            self._dir = self.path
-        else:
-            self._dir = make_temp_dir(self.path)
+        self._dir = make_temp_dir(self.path)
         self._attrs = {
             **DEFAULT_ATTRS,
             **(attrs or {}),
@@ -111,6 +108,11 @@ class EpisodeStoreWriter:
         for group in ("", "data", "meta"):
             write_group(self._dir / group)
         self._commit()
+        if self.durable:  # the store appears at ``path`` with its first record, never without one
+            if replacing:
+                move_aside(self.path)
+            os.replace(self._dir, self.path)
+            self._dir = self.path
 
     # -- state -----------------------------------------------------------------------------------
     def _record(self) -> dict:
@@ -128,6 +130,9 @@ class EpisodeStoreWriter:
     def _resume(self, rec: dict) -> None:
         """Continue an interrupted durable store from its last committed episode."""
         self._dir = self.path
+        for tmp in self._dir.rglob(".*.tmp"):  # what a killed atomic write left behind
+            if tmp.is_file():
+                tmp.unlink(missing_ok=True)
         keys = ("rows", "n_episodes", "episodes", "episode_info", "chunks", "pending", "n_points")
         self._attrs = {k: v for k, v in rec.items() if k not in keys}
         self._rows = int(rec.get("rows", 0))
@@ -139,7 +144,6 @@ class EpisodeStoreWriter:
         if self._n_points is not None:
             for name in DATA_ARRAYS:
                 arr = ChunkedArray(self._dir, name)
-                arr.remove_stray_temporaries()
                 n = arr.n_chunks(self._rows)
                 self._manifest[name] = [list(c) for c in rec["chunks"][name][:n]]
                 self._arrays[name] = arr
@@ -226,6 +230,8 @@ class EpisodeStoreWriter:
 
     def finish(self) -> Path:
         """Write the meta arrays, mark complete, and put the store in place (replacing an old one)."""
+        if self._finished_before:
+            return self.path
         if self._done:
             raise RuntimeError(f"{self.path}: writer already finished or aborted")
         if not self._infos:
@@ -249,11 +255,11 @@ class EpisodeStoreWriter:
     def abort(self) -> None:
         """Stop: an atomic writer removes its temporary folder; a durable one keeps what it committed."""
         self._done = True
-        if not self.durable:
+        if not self.durable and not self._finished_before:
             shutil.rmtree(self._dir, ignore_errors=True)
 
     def __len__(self) -> int:
-        return len(self._infos)
+        return self.resumed if self._finished_before else len(self._infos)
 
     def __enter__(self):
         return self
