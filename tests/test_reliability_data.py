@@ -21,7 +21,7 @@ import pytest
 from pinchbot.data.chunks import DamagedStoreError
 from pinchbot.data.legacy import LegacyFormatError, export_legacy, import_legacy
 from pinchbot.data.store import EpisodeStore, IncompleteStoreError, read_episodes, verify_store
-from pinchbot.data.store_writer import EpisodeStoreWriter, write_episodes
+from pinchbot.data.store_writer import write_episodes
 from pinchbot.data.synthetic import synthetic_episode
 from pinchbot.utils.io import atomic_write_text, check_cloud_units, prepare_output
 
