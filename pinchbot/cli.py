@@ -62,7 +62,15 @@ _EXPECTED_ERRNOS = {
 
 
 def _expected(e: BaseException) -> bool:
-    if isinstance(e, (ValueError, FileNotFoundError, FileExistsError, PermissionError)):
+    expected = (
+        ValueError,
+        FileNotFoundError,
+        FileExistsError,
+        PermissionError,
+        IsADirectoryError,
+        NotADirectoryError,
+    )
+    if isinstance(e, expected):
         return True
     return isinstance(e, OSError) and e.errno in _EXPECTED_ERRNOS
 

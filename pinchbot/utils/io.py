@@ -36,8 +36,11 @@ def default_mode(is_dir: bool) -> int:
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temporary sibling, fsync and rename; mode 0666 & ~umask."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as e:  # name the file, not the temporary one
+        raise type(e)(e.errno, f"cannot write {path.name} here ({e.strerror})", str(path.parent)) from None
     try:
         os.fchmod(fd, default_mode(is_dir=False))
         with os.fdopen(fd, "wb") as f:
@@ -190,8 +193,11 @@ def remove_moved_aside(path: str | Path) -> None:
 def make_temp_dir(path: str | Path) -> Path:
     """A new hidden sibling folder ``.NAME.*.tmp`` of ``path`` with the usual folder mode."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
+    except OSError as e:  # name the output, not the temporary folder
+        raise type(e)(e.errno, f"cannot create {path.name} here ({e.strerror})", str(path.parent)) from None
     os.chmod(tmp, default_mode(is_dir=True))
     return tmp
 
