@@ -21,7 +21,7 @@ import pytest
 from pinchbot.data.chunks import DamagedStoreError
 from pinchbot.data.legacy import LegacyFormatError, export_legacy, import_legacy
 from pinchbot.data.store import EpisodeStore, IncompleteStoreError, read_episodes, verify_store
-from pinchbot.data.store_writer import write_episodes
+from pinchbot.data.store_writer import EpisodeStoreWriter, write_episodes
 from pinchbot.data.synthetic import synthetic_episode
 from pinchbot.utils.io import atomic_write_text, check_cloud_units, prepare_output
 
@@ -286,3 +286,32 @@ def test_emd_refuses_clouds_above_its_size_cap_with_a_message():
     big = np.zeros((metrics.EMD_MAX_POINTS + 1, 3))
     with pytest.raises(ValueError, match="subsample"):
         metrics.earth_movers_distance(big, big)
+
+
+def test_durable_overwrite_keeps_the_old_store_aside_until_the_new_one_is_complete(tmp_path, episodes):
+    path = write_episodes(tmp_path / "s.zarr", episodes[:1])
+    w = EpisodeStoreWriter(path, overwrite=True, plan={"episodes": 2})
+    w.add(episodes[1])
+    assert len(EpisodeStore(tmp_path / ".s.zarr.old")) == 1  # the old store, intact
+    assert len(EpisodeStore(path, partial=True)) == 1 and not EpisodeStore(path, partial=True).complete
+    w.add(episodes[2])
+    w.finish()
+    assert len(EpisodeStore(path)) == 2 and sorted(p.name for p in tmp_path.iterdir()) == ["s.zarr"]
+
+
+def test_version_1_stores_without_checksums_still_open_and_missing_chunks_are_errors(
+    tmp_path, store, episodes
+):
+    path = tmp_path / "v1.zarr"
+    shutil.copytree(store, path)
+    rec = json.loads((path / ".zattrs").read_text())
+    for k in ("chunks", "rows", "episodes"):
+        rec.pop(k)
+    rec["version"] = 1
+    (path / ".zattrs").write_text(json.dumps(rec))
+    (path / "meta/source_code/0").unlink()  # zarr's writer skips all-fill chunks (all "sim")
+    back = read_episodes(path)
+    assert [e.source for e in back] == ["sim"] * 3 and np.array_equal(back[2].actions, episodes[2].actions)
+    (path / "data/state/0.0").unlink()
+    with pytest.raises(DamagedStoreError, match="data/state chunk 0.0"):
+        EpisodeStore(path)

@@ -92,6 +92,9 @@ class ChunkedArray:
                 f"{self.root}: {name} is not chunked by rows only (chunks {self.meta['chunks']})"
             )
         self._sep = self.meta.get("dimension_separator", ".")
+        # Version-1 stores (zarr's own writer, no manifest) omit chunks that are all fill value;
+        # where that can happen legitimately the store sets this and a missing chunk reads as fill.
+        self.missing_is_fill = False
         self._codec = _codec(self.meta)
 
     @property
@@ -138,6 +141,8 @@ class ChunkedArray:
         try:
             size = p.stat().st_size
         except FileNotFoundError:
+            if self.missing_is_fill and expected is None:
+                return
             raise DamagedStoreError(f"{self.root}: {self.describe(i)} is missing ({p})") from None
         sizes = {e[0] for e in (expected, *alternatives) if e is not None}
         if sizes and size not in sizes:
@@ -152,6 +157,9 @@ class ChunkedArray:
         try:
             data = p.read_bytes()
         except FileNotFoundError:
+            if self.missing_is_fill and expected is None:
+                fill = self.meta.get("fill_value") or 0
+                return np.full((self.chunk_rows, *self.row_shape), fill, dtype=self.dtype)
             raise DamagedStoreError(f"{self.root}: {self.describe(i)} is missing ({p})") from None
         accepted = [e for e in (expected, *alternatives) if e is not None]
         if accepted and checksum(data) not in [list(e) for e in accepted]:

@@ -138,13 +138,19 @@ class EpisodeStore:
             self._arrays = {k.split("/")[1]: ChunkedArray(self.path, k) for k in DATA_ARRAYS}
         except KeyError as e:
             raise DamagedStoreError(f"{self.path}: .zarray of {e} is malformed") from e
+        if self._manifest is None:  # version 1: zarr skipped all-fill chunks where that can happen
+            self._arrays["action_valid"].missing_is_fill = True
         self.check_chunks(self._arrays.values(), self._rows_from_record())
+        meta_arrays = []
         if self.complete:
             meta_arrays = [ChunkedArray(self.path, f"meta/{k}") for k in META_ARRAYS]
+            for a in meta_arrays:
+                a.missing_is_fill = self._manifest is None
             self.check_chunks(meta_arrays, None)
             self._meta = {a.name.split("/")[1]: self._read(a, 0, a.rows) for a in meta_arrays}
         else:
             self._meta = {k: np.asarray(attrs["episodes"][k], dtype=dt) for k, dt in META_ARRAYS.items()}
+        self._meta_arrays = meta_arrays
         self._ends = np.asarray(self._meta.pop("episode_ends"), dtype=np.int64)
         if not self.complete and attrs.get("n_episodes") is not None:
             self._ends = self._ends[: int(attrs["n_episodes"])]
@@ -253,9 +259,7 @@ class EpisodeStore:
 
     def verify(self) -> dict:
         """Read and check every chunk of every array (CRC-32, decompression, finite values)."""
-        arrays = list(self._arrays.values())
-        if self.complete:
-            arrays += [ChunkedArray(self.path, f"meta/{k}") for k in META_ARRAYS]
+        arrays = list(self._arrays.values()) + self._meta_arrays
         checked = 0
         for arr in arrays:
             rows = arr.rows if arr.name.startswith("meta/") else self._rows
