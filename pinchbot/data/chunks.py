@@ -13,8 +13,9 @@ chunk is checked before it is decompressed:
   decompressor. Blosc runs single-threaded (``numcodecs.blosc.use_threads = False``): its threads do
   not survive a fork (data loader workers).
 
-Chunk files are written through ``utils.io.atomic_write_bytes`` (temporary sibling, fsync, rename),
-so a killed writer leaves each chunk either as it was or as it is after the write.
+Chunk files of a store being written in place (durable collection) are written through
+``utils.io.atomic_write_bytes`` (temporary sibling, fsync, rename), so a killed writer leaves each
+chunk either as it was or as it is after the write.
 """
 
 from __future__ import annotations
@@ -126,8 +127,13 @@ class ChunkedArray:
         raw = full.tobytes()
         return bytes(self._codec.encode(raw)) if self._codec is not None else raw
 
-    def write_encoded(self, i: int, data: bytes) -> None:
-        atomic_write_bytes(self.chunk_path(i), data)
+    def write_encoded(self, i: int, data: bytes, atomic: bool = True) -> None:
+        """Write a chunk file: atomically (temporary + fsync + rename), or plainly inside a folder
+        that is itself temporary (an atomic store's ``.NAME.*.tmp``)."""
+        if atomic:
+            atomic_write_bytes(self.chunk_path(i), data)
+        else:
+            self.chunk_path(i).write_bytes(data)
 
     def write_chunk(self, i: int, block: np.ndarray) -> list[int]:
         """Write chunk ``i`` -> ``[nbytes, crc32]`` of its file."""

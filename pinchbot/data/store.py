@@ -156,7 +156,7 @@ class EpisodeStore:
             self._ends = self._ends[: int(attrs["n_episodes"])]
         rows = int(self._ends[-1]) if len(self._ends) else 0
         for k, arr in self._arrays.items():
-            if arr.rows < rows or (self.complete and arr.rows != rows):
+            if self.complete and arr.rows != rows:
                 raise DamagedStoreError(
                     f"{self.path}: data/{k} has {arr.rows} rows, episode_ends says {rows}"
                 )

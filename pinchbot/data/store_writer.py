@@ -210,13 +210,12 @@ class EpisodeStoreWriter:
         for name, chunks in encoded.items():
             arr, man = self._arrays[name], self._manifest[name]
             for i, data in chunks.items():
-                arr.write_encoded(i, data)
+                arr.write_encoded(i, data, atomic=self.durable)
                 entry = checksum(data)
                 if i < len(man):
                     man[i] = entry
                 else:
                     man.append(entry)
-            arr.set_rows(r1)
         self._rows = r1
         self._meta["episode_ends"].append(r1)
         self._meta["initial_height_m"].append(float(ep.initial_height_m))
@@ -237,6 +236,8 @@ class EpisodeStoreWriter:
         if not self._infos:
             self.abort()
             raise ValueError(f"{self.path}: no episodes were added; refusing to write an empty store")
+        for arr in self._arrays.values():  # zarr's shapes; the record holds the rows until now
+            arr.set_rows(self._rows)
         for name, dtype in META_ARRAYS.items():
             values = np.asarray(self._meta[name], dtype=dtype)
             create_array(self._dir / "meta" / name, (), len(values), dtype)
