@@ -197,28 +197,35 @@ def _arrays(path) -> dict:
     return {k: root[k][:] for k in ARRAYS + ["meta/initial_height_m", "meta/goal_diameter_m"]}
 
 
+def _committed(path: Path) -> int:
+    try:
+        return int(json.loads((path / ".zattrs").read_text()).get("n_episodes", 0))
+    except (OSError, ValueError):
+        return 0
+
+
 def test_durable_writer_killed_at_random_points_resumes_to_the_same_store(tmp_path):
-    n = 40
+    n = 60
     ref, out = tmp_path / "ref.zarr", tmp_path / "out.zarr"
     subprocess.run([sys.executable, "-c", _WRITER, str(ref), str(n)], check=True, env=ENV, timeout=120)
     rng = np.random.default_rng(12)
-    kills, seen = 0, []
-    for _ in range(6):
+    targets = sorted(rng.choice(np.arange(2, n - 5), size=4, replace=False))
+    seen = []
+    for target in targets:  # kill once `target` episodes are committed, a random few ms later
         proc = subprocess.Popen([sys.executable, "-c", _WRITER, str(out), str(n)], env=ENV)
-        time.sleep(float(rng.uniform(0.8, 2.0)))
-        if proc.poll() is not None:
-            break
+        while proc.poll() is None and _committed(out) < target:
+            time.sleep(0.005)
+        time.sleep(float(rng.uniform(0.0, 0.03)))
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
-        kills += 1
-        if out.exists():
-            partial = EpisodeStore(out, partial=True)  # readable up to the last finished episode
-            seen.append(len(partial))
-            for k in range(len(partial)):
-                assert partial.episode(k).length == 5 + k % 7
-            verify_store(out)
+        assert proc.returncode == -signal.SIGKILL, "the writer finished before it was killed"
+        partial = EpisodeStore(out, partial=True)  # readable up to the last finished episode
+        seen.append(len(partial))
+        for k in range(len(partial)):
+            assert partial.episode(k).length == 5 + k % 7
+        verify_store(out)
     subprocess.run([sys.executable, "-c", _WRITER, str(out), str(n)], check=True, env=ENV, timeout=120)
-    assert kills >= 2 and any(0 < s < n for s in seen), (kills, seen)  # killed mid-write, twice or more
+    assert all(t <= s < n for t, s in zip(targets, seen)), (targets, seen)
     a, b = _arrays(ref), _arrays(out)
     assert all(np.array_equal(a[k], b[k]) for k in a)
     assert EpisodeStore(out).attrs["chunks"] == EpisodeStore(ref).attrs["chunks"]
