@@ -215,7 +215,7 @@ def pretrain(
             return metrics
     run.write_config()
 
-    device = resolve_device(cfg.device)
+    device = resolve_device(cfg.device, "pretrain.device")
     torch.manual_seed(cfg.seed)
     model = build_autoencoder(cfg).to(device)
     optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -349,7 +349,7 @@ def evaluate_pretrained(out_dir: str | Path, source: str, n_shapes: int | None =
     """
     out = Path(out_dir)
     cfg = load_config(PretrainConfig, out / CONFIG)
-    device = resolve_device(cfg.device)
+    device = resolve_device(cfg.device, "pretrain.device")
     clouds = fixed_eval_set(
         open_source(source, split="test"),
         n_shapes or cfg.eval_shapes,

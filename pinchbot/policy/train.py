@@ -189,7 +189,7 @@ def train_policy(
     fingerprint = data_fingerprint(episodes)
     run.check_data(fingerprint, data_name)
     tc = cfg.train
-    accelerator = Accelerator(cpu=resolve_device(tc.device).type == "cpu")
+    accelerator = Accelerator(cpu=resolve_device(tc.device, "train.device") == "cpu")
     device, rank, main = accelerator.device, accelerator.process_index, accelerator.is_main_process
 
     torch.manual_seed(tc.seed)

@@ -1,33 +1,59 @@
-"""One device choice for training, evaluation and loading: ``resolve_device(name)``."""
+"""``resolve_device(name)``: a torch device string checked against this machine, with clear errors.
+
+Accepted: ``cpu``, ``cuda``, ``cuda:N``, ``mps`` and ``auto`` (CUDA if available, else MPS, else
+CPU). A device this machine does not have, or a name torch does not know (``tpu``), is a
+ValueError with one sentence saying which devices there are.
+"""
 
 from __future__ import annotations
 
-DEVICE_CHOICES = ("auto", "cpu", "cuda", "cuda:N", "mps")
+import re
+
+_KNOWN = "cpu, cuda, cuda:N, mps or auto"
 
 
-def resolve_device(name: str):
-    """-> ``torch.device`` for "auto" (CUDA when available, else CPU), "cpu", "cuda", "cuda:N" or "mps".
-
-    A device this machine does not have, or an unknown name, is a ValueError that says so.
-    """
+def available_devices() -> list[str]:
+    """The devices torch can use here, e.g. ``["cpu", "cuda:0"]``."""
     import torch
 
-    name = str(name).strip().lower()
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise ValueError(f"unknown device {name!r}; choose one of {', '.join(DEVICE_CHOICES)}") from None
-    if device.type == "cuda":
+    out = (
+        ["cpu"] + [f"cuda:{i}" for i in range(torch.cuda.device_count())]
+        if torch.cuda.is_available()
+        else ["cpu"]
+    )
+    if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
+        out.append("mps")
+    return out
+
+
+def resolve_device(name: str | None, flag: str = "--device") -> str:
+    """-> a device string torch accepts and this machine has (``"auto"`` picks the best one)."""
+    import torch
+
+    text = "cpu" if name is None else str(name).strip().lower()
+    if text == "auto":
+        if torch.cuda.is_available():
+            return "cuda"
+        return "mps" if "mps" in available_devices() else "cpu"
+    m = re.fullmatch(r"(cpu|cuda|mps)(?::(\d+))?", text)
+    if m is None:
+        raise ValueError(
+            f"{flag} {name!r}: unknown device (use {_KNOWN}; here: {', '.join(available_devices())})"
+        )
+    kind, index = m.group(1), m.group(2)
+    have = available_devices()
+    if kind == "cuda":
         if not torch.cuda.is_available():
-            raise ValueError(
-                f"device {name!r} requested but this machine has no CUDA GPU; use 'cpu' or 'auto'"
+            build = f"torch {torch.__version__}" + (
+                " (a CPU-only build)" if torch.version.cuda is None else ""
             )
-        if device.index is not None and device.index >= torch.cuda.device_count():
-            raise ValueError(f"device {name!r}: only {torch.cuda.device_count()} CUDA device(s) here")
-    elif device.type == "mps" and not torch.backends.mps.is_available():
-        raise ValueError(f"device {name!r} requested but MPS is not available here; use 'cpu'")
-    elif device.type not in ("cpu", "cuda", "mps"):
-        raise ValueError(f"unsupported device {name!r}; choose one of {', '.join(DEVICE_CHOICES)}")
-    return device
+            raise ValueError(
+                f"{flag} {name}: CUDA is not available on this machine ({build}); use --device cpu"
+            )
+        if index is not None and int(index) >= torch.cuda.device_count():
+            raise ValueError(f"{flag} {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    elif kind == "mps" and "mps" not in have:
+        raise ValueError(f"{flag} {name}: Apple MPS is not available on this machine; use --device cpu")
+    elif kind == "cpu" and index not in (None, "0"):
+        raise ValueError(f"{flag} {name}: there is one CPU device, 'cpu'")
+    return text
