@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np
+from pinchbot.data.augmentation import rotate_actions, rotate_cloud_np
 from pinchbot.data.legacy import apply_reference_conventions, export_legacy
 from pinchbot.data.normalizer import Normalizer
 from pinchbot.data.sampler import SamplerConfig, TrainingSampler
@@ -54,8 +54,8 @@ class PerFileLoader:
         )
         acts = apply_reference_conventions(acts)
         lookup = {j: i for i, j in enumerate(np.unique(np.r_[idx, max(t - 1, 0)]))}
-        chunk = rotate_actions_np(acts[[lookup[j] for j in idx]], angle)
-        prev = rotate_actions_np(HOME_ACTION[:7].astype(np.float64) if t == 0 else acts[lookup[t - 1]], angle)
+        chunk = rotate_actions(acts[[lookup[j] for j in idx]], angle)
+        prev = rotate_actions(HOME_ACTION[:7].astype(np.float64) if t == 0 else acts[lookup[t - 1]], angle)
         gamma = np.where(idx == T - 1, 1.0, -1.0)[:, None]
         return {
             "state": self.norm.normalize_cloud(rotate_cloud_np(state, angle)).astype(np.float32),

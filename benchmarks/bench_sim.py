@@ -70,7 +70,7 @@ def rotation_fidelity(angles=(10.0, 134.0, 246.0), dense: int = 200_000) -> None
     """A demonstration replayed as is and with its actions rotated by each angle: CD [mm] between the
     rotated original and the rotated replay after every pinch (dense samples; the floor is printed).
     Actions whose rotated Rz falls in the wrist's gap are clipped, so those steps are approximate."""
-    from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np
+    from pinchbot.data.augmentation import rotate_actions, rotate_cloud_np
     from pinchbot.frames import in_rz_gap
     from pinchbot.metrics import chamfer_distance
 
@@ -89,7 +89,7 @@ def rotation_fidelity(angles=(10.0, 134.0, 246.0), dense: int = 200_000) -> None
     floor = chamfer_distance(world.sample_surface(dense, seed=1), world.sample_surface(dense, seed=2)) * 1000
     print(f"rotated replay of a {len(acts)}-pinch demonstration ({dense} points; floor {floor:.2f} mm CD):")
     for angle in angles:
-        rotated, _ = replay(rotate_actions_np(acts, angle))
+        rotated, _ = replay(rotate_actions(acts, angle))
         cd = [chamfer_distance(rotate_cloud_np(a, angle), b) * 1000 for a, b in zip(original, rotated)]
         gap = in_rz_gap(acts[:, 5] + angle)
         exact = int(np.argmax(gap)) if gap.any() else len(acts)

@@ -48,7 +48,7 @@ WORKSPACE_LOW = np.array([0.46, -0.17, STAGE_TOP_Z_M - 0.01, -60.0, -30.0, -180.
 WORKSPACE_HIGH = np.array([0.80, 0.16, 0.30, 60.0, 30.0, 360.0, 0.04], dtype=np.float64)
 
 
-def _xp(a):
+def array_module(a):
     """numpy or torch, whichever ``a`` belongs to (so the wraps run on the training device)."""
     if type(a).__module__.startswith("torch"):
         import torch
@@ -63,7 +63,7 @@ def reference_rz_window(rz_deg):
     if Rz > 225: Rz -= 360; if -135 <= Rz < -117: Rz = -117; if Rz < -120: Rz += 360;
     if Rz > 207: Rz = 207.
     """
-    xp = _xp(rz_deg)
+    xp = array_module(rz_deg)
     r = rz_deg
     r = xp.where(r > 225.0, r - 360.0, r)
     r = xp.where((r >= -135.0) & (r < -117.0), r * 0.0 - 117.0, r)
@@ -79,7 +79,7 @@ def wrap_rz_deg(rz_deg):
     with the reference on its domain and is exact for any input (e.g. Rz + augmentation angle).
     Values in the gap (207, 243) are clipped to the nearest edge. Works on numpy and torch.
     """
-    xp = _xp(rz_deg)
+    xp = array_module(rz_deg)
     r = xp.remainder(rz_deg + 180.0, 360.0) - 180.0
     return reference_rz_window(r)
 
@@ -90,7 +90,7 @@ ACTION_FRAMES = ("world", "radial", "polar")
 
 def polar_angle_deg(x_m, y_m):
     """Polar angle [deg] in (-180, 180] of the point (x, y) [m] about the stage centre. numpy or torch."""
-    xp = _xp(x_m)
+    xp = array_module(x_m)
     return xp.rad2deg(xp.arctan2(y_m - STAGE_CENTER_XY_M[1], x_m - STAGE_CENTER_XY_M[0]))
 
 
@@ -141,7 +141,7 @@ def _frame_copy(a, frame: str):
     """(numpy or torch module, a float copy of ``a``), or a ValueError for an unknown frame."""
     if frame not in ACTION_FRAMES:
         raise ValueError(f"action frame must be one of {ACTION_FRAMES}, got {frame!r}")
-    xp = _xp(a)
+    xp = array_module(a)
     return xp, a.clone() if xp is not np else np.array(a, dtype=np.result_type(a, np.float32), copy=True)
 
 
@@ -154,7 +154,7 @@ def in_rz_gap(rz_deg):
 
 def reference_rx_step(rx_deg):
     """The reference's one-step Rx convention: if Rx < -45 add 360, else if Rx > 45 subtract 360."""
-    xp = _xp(rx_deg)
+    xp = array_module(rx_deg)
     return xp.where(rx_deg < -45.0, rx_deg + 360.0, xp.where(rx_deg > 45.0, rx_deg - 360.0, rx_deg))
 
 

@@ -9,7 +9,7 @@ import pytest
 
 world_mod = pytest.importorskip("pinchbot.sim.world")
 
-from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np  # noqa: E402
+from pinchbot.data.augmentation import rotate_actions, rotate_cloud_np  # noqa: E402
 from pinchbot.frames import STAGE_CENTER_XY_M, in_rz_gap  # noqa: E402
 from pinchbot.metrics import chamfer_distance  # noqa: E402
 
@@ -50,7 +50,7 @@ def executable_prefix(actions: np.ndarray) -> tuple[float, int]:
     for angle in np.arange(2.0, 360.0, 2.0):
         if not 10.0 <= angle % 90.0 <= 80.0:
             continue
-        clipped = [bool(world_mod.clip_to_workspace(a)[1]) for a in rotate_actions_np(actions, angle)]
+        clipped = [bool(world_mod.clip_to_workspace(a)[1]) for a in rotate_actions(actions, angle)]
         bad = in_rz_gap(actions[:, 5] + angle) | np.array(clipped)
         n = int(np.argmax(bad)) if bad.any() else len(actions)
         scored.append((-n, abs(angle - 180.0), float(angle)))
@@ -76,7 +76,7 @@ def replays():
     angle, n = executable_prefix(actions)
     actions = actions[:n]
     original = replay(actions)
-    rotated = replay(rotate_actions_np(actions, angle))
+    rotated = replay(rotate_actions(actions, angle))
     return angle, original, rotated
 
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from pinchbot.config import ConfigError
-from pinchbot.data.augmentation import rotate_actions_np, rotate_episode
+from pinchbot.data.augmentation import rotate_actions, rotate_episode
 from pinchbot.data.normalizer import Normalizer
 from pinchbot.data.sampler import SamplerConfig, TrainingSampler
 from pinchbot.data.synthetic import synthetic_episode
@@ -116,7 +116,7 @@ def test_rotation_augmentation_rotates_actions_with_clouds(episodes, action_fram
         assert np.allclose(chunk, rot.actions[np.minimum(np.arange(t, t + 16), T - 1)], atol=1e-4)
         prev = norm.unnormalize_prev_action(b["prev_action"][i].numpy())[:7]
         want_prev = (
-            rotate_actions_np(HOME_ACTION[:7].astype(np.float64), float(angles[i]))
+            rotate_actions(HOME_ACTION[:7].astype(np.float64), float(angles[i]))
             if t == 0
             else rot.actions[t - 1]
         )
@@ -235,7 +235,7 @@ def test_radial_and_polar_action_frames_are_rotation_invariant_and_round_trip(ep
     invariant = [0, 2, 3, 4, 5, 6] if frame == "polar" else [2, 3, 4, 5, 6]
     a = np.concatenate([ep.actions for ep in episodes]).astype(np.float64)
     for angle in (34.0, 178.0, 300.0):
-        rot = rotate_actions_np(a, angle)
+        rot = rotate_actions(a, angle)
         # Where the window wrap did not clip Rz (the gap), the network sees the same Rz (and radius).
         unclipped = np.abs(np.remainder(rot[:, 5] - a[:, 5] - angle + 180.0, 360.0) - 180.0) < 1e-6
         assert unclipped.sum() > len(a) // 2

@@ -91,7 +91,7 @@ def test_a_killed_evaluation_resumes_without_redoing_finished_episodes(first_eva
         "--runs",
         "1",
         "--heights",
-        "0.06",
+        "6",
         "--max-actions",
         "40",
         "--out",

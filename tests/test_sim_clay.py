@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pinchbot.data.augmentation import rotate_actions_np, rotate_cloud_np
+from pinchbot.data.augmentation import rotate_actions, rotate_cloud_np
 from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
 from pinchbot.metrics import chamfer_mm
 from pinchbot.sim import clay
@@ -85,7 +85,7 @@ def test_rotating_scene_and_actions_gives_the_rotated_result():
     """
     actions = demonstrate(0.06, 0.10, seed=3, n_points=64).actions[:8]
     for angle in (37.0, 23.0, 53.0, 71.0, 127.0):
-        rotated = rotate_actions_np(actions, angle)
+        rotated = rotate_actions(actions, angle)
         turned = np.remainder(rotated[:, 5] - actions[:, 5] - angle + 180.0, 360.0) - 180.0
         if np.allclose(turned, 0.0, atol=1e-4):  # no Rz of the rotated pinches falls in the wrist's gap
             break

@@ -3,13 +3,15 @@
 The sub-goal policy is conditioned on intermediate states instead of the final goal. At test time
 they come from the goal's reference demonstration: with ``n`` actions executed, the sub-goals are
 its states ``n + step, n + 2*step, ..., n + count*step``, each clamped to the final state (so near
-the end every sub-goal is the goal itself). Training samples sub-goals with the same rule
-(``pinchbot.data``), so train and test agree.
+the end every sub-goal is the goal itself). Training cuts its samples with the same function
+(``pinchbot.data.sampler.subgoal_indices``), so train and test agree by construction.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from pinchbot.data.sampler import subgoal_indices as _rule
 
 
 def subgoal_indices(n_executed: int, step: int, count: int, n_states: int) -> np.ndarray:
@@ -20,8 +22,7 @@ def subgoal_indices(n_executed: int, step: int, count: int, n_states: int) -> np
         raise ValueError(f"the reference demonstration has no states (n_states={n_states})")
     if n_executed < 0:
         raise ValueError(f"n_executed must be >= 0, got {n_executed}")
-    idx = n_executed + step * np.arange(1, count + 1)
-    return np.minimum(idx, n_states - 1)
+    return _rule(n_executed, step, count, n_states - 1)
 
 
 class SubgoalSchedule:

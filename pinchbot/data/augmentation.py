@@ -10,7 +10,8 @@ Caveat: ``wrap_rz_deg`` clips Rz values that land in the unreachable gap (207, 2
 nearest window edge, so an action rotated into the gap is not exactly the rotated action; this is
 the executable approximation the robot would run.
 
-numpy functions work on episodes (tests, evaluation); the torch functions are vectorised over a
+numpy functions work on episodes (tests, evaluation); the torch functions (and ``rotate_actions`` on
+tensors) are vectorised over a
 batch with one angle per sample and run on the training device.
 """
 
@@ -21,7 +22,7 @@ import math
 import numpy as np
 
 from pinchbot.data.episode import Episode
-from pinchbot.frames import STAGE_CENTER_XY_M, rotate_about_stage_xy, wrap_rz_deg
+from pinchbot.frames import STAGE_CENTER_XY_M, array_module, rotate_about_stage_xy, wrap_rz_deg
 
 
 def rotation_angles_deg(step_deg: float) -> np.ndarray:
@@ -47,13 +48,33 @@ def rotate_cloud_np(points: np.ndarray, angle_deg: float) -> np.ndarray:
     return out
 
 
-def rotate_actions_np(actions: np.ndarray, angle_deg: float) -> np.ndarray:
-    """(..., 7) or (..., 8) physical actions rotated: x, y about the stage centre, Rz += angle, wrapped."""
-    actions = np.asarray(actions)
-    out = actions.astype(np.float64, copy=True)
-    out[..., :2] = rotate_about_stage_xy(out[..., :2], angle_deg)
-    out[..., 5] = wrap_rz_deg(out[..., 5] + angle_deg)
-    return out.astype(actions.dtype, copy=False) if np.issubdtype(actions.dtype, np.floating) else out
+def rotate_actions(actions, angle_deg):
+    """Physical actions (..., >= 6) seen after rotating the scene about the stage axis: x, y rotated
+    about the stage centre, Rz += angle (wrapped into the wrist window), every other entry unchanged.
+
+    numpy: one angle [deg] for all, computed in float64 and returned in the input's float dtype;
+    torch: one angle per batch entry (B,) [deg] on the actions' device (the training sampler's path).
+    """
+    if array_module(actions) is np:
+        arr = np.asarray(actions)
+        work, xp = arr.astype(np.float64), np
+        rad = np.deg2rad(np.float64(angle_deg))
+        c, s, a = np.cos(rad), np.sin(rad), float(angle_deg)
+    else:
+        import torch
+
+        work, xp = actions, torch
+        c, s = _cos_sin(angle_deg, actions.ndim - 1)
+        c, s = c.to(actions.dtype), s.to(actions.dtype)
+        a = angle_deg.to(actions.dtype).reshape(-1, *([1] * (actions.ndim - 2)))
+    cx, cy = STAGE_CENTER_XY_M
+    x, y = work[..., 0] - cx, work[..., 1] - cy
+    rz = wrap_rz_deg(work[..., 5] + a)
+    cols = [c * x - s * y + cx, s * x + c * y + cy, work[..., 2], work[..., 3], work[..., 4], rz]
+    if xp is np:
+        out = np.concatenate([np.stack(cols, axis=-1), work[..., 6:]], axis=-1)
+        return out.astype(arr.dtype, copy=False) if np.issubdtype(arr.dtype, np.floating) else out
+    return torch.cat([torch.stack(cols, dim=-1), actions[..., 6:]], dim=-1)
 
 
 def rotate_episode(ep: Episode, angle_deg: float) -> Episode:
@@ -62,7 +83,7 @@ def rotate_episode(ep: Episode, angle_deg: float) -> Episode:
     info["rotation_deg"] = float(info.get("rotation_deg", 0.0)) + float(angle_deg)
     return Episode(
         clouds=rotate_cloud_np(ep.clouds, angle_deg),
-        actions=rotate_actions_np(ep.actions, angle_deg),
+        actions=rotate_actions(ep.actions, angle_deg),
         initial_height_m=ep.initial_height_m,
         goal_diameter_m=ep.goal_diameter_m,
         seed=ep.seed,
@@ -97,17 +118,3 @@ def rotate_clouds_torch(clouds, angle_deg, center_xy=STAGE_CENTER_XY_M):
         shift = torch.tensor([cx, cy, 0.0], dtype=clouds.dtype, device=clouds.device)
         out = torch.bmm(flat - shift, rot_t) + shift
     return out.reshape(clouds.shape)
-
-
-def rotate_actions_torch(actions, angle_deg):
-    """Physical actions (B, ..., >=7) rotated per batch entry by ``angle_deg`` (B,) [deg]."""
-    import torch
-
-    c, s = _cos_sin(angle_deg, actions.ndim - 1)
-    c, s = c.to(actions.dtype), s.to(actions.dtype)
-    cx, cy = STAGE_CENTER_XY_M
-    x, y = actions[..., 0] - cx, actions[..., 1] - cy
-    a = angle_deg.to(actions.dtype).reshape(-1, *([1] * (actions.ndim - 2)))
-    rz = wrap_rz_deg(actions[..., 5] + a)
-    cols = [c * x - s * y + cx, s * x + c * y + cy, actions[..., 2], actions[..., 3], actions[..., 4], rz]
-    return torch.cat([torch.stack(cols, dim=-1), actions[..., 6:]], dim=-1)

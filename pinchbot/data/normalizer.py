@@ -25,7 +25,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from pinchbot.data.augmentation import rotate_actions_np, rotation_angles_deg
+from pinchbot.data.augmentation import rotate_actions, rotation_angles_deg
 from pinchbot.frames import (
     ACTION_FRAMES,
     HOME_ACTION,
@@ -234,6 +234,6 @@ def augmented_range(
     actions = np.asarray(actions, dtype=np.float64)
     lo, hi = np.full(PHYSICAL_ACTION_DIM, np.inf), np.full(PHYSICAL_ACTION_DIM, -np.inf)
     for angle in rotation_angles_deg(rotation_step_deg):
-        rot = to_action_frame(rotate_actions_np(actions, angle) if angle else actions, action_frame)
+        rot = to_action_frame(rotate_actions(actions, angle) if angle else actions, action_frame)
         lo, hi = np.minimum(lo, rot.min(axis=0)), np.maximum(hi, rot.max(axis=0))
     return lo, hi

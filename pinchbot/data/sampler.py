@@ -29,9 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from pinchbot.config import check
-from pinchbot.data.augmentation import n_rotations, rotate_actions_torch, rotate_clouds_torch
+from pinchbot.data.augmentation import n_rotations, rotate_actions, rotate_clouds_torch
 from pinchbot.data.normalizer import Normalizer, augmented_range
-from pinchbot.frames import HOME_ACTION, STAGE_CENTER_XY_M
+from pinchbot.frames import HOME_ACTION, STAGE_CENTER_XY_M, array_module
 
 
 @dataclass
@@ -78,6 +78,22 @@ class SamplerConfig:
     @property
     def n_subgoals(self) -> int:
         return self.horizon // self.subgoal_step
+
+
+def subgoal_indices(t, step: int, count: int, last):
+    """The sub-goal rule training and test time share: the states ``t + step * j``, j = 1..count, each
+    clamped to the final state ``last`` (never past it).
+
+    ``t`` and ``last``: ints / numpy arrays or torch tensors of the same shape (one entry per sample);
+    returns (..., count) indices of the same kind (``pinchbot.control.subgoals`` at test time).
+    """
+    xp = array_module(t)
+    if xp is np:
+        t, last = np.asarray(t), np.asarray(last)
+        offsets = step * np.arange(1, count + 1)
+    else:
+        offsets = step * xp.arange(1, count + 1, device=t.device)
+    return xp.minimum(t[..., None] + offsets, last[..., None])
 
 
 class TrainingSampler:
@@ -132,7 +148,6 @@ class TrainingSampler:
             self.n_stored_points, generator=torch.Generator().manual_seed(int(seed))
         )[: self.cfg.n_points].to(self.device)
         self._h = torch.arange(self.cfg.horizon, device=self.device)
-        self._j = torch.arange(1, self.cfg.n_subgoals + 1, device=self.device) * self.cfg.subgoal_step
 
     def _check_augmented_range(self, actions: np.ndarray) -> None:
 
@@ -188,7 +203,8 @@ class TrainingSampler:
         T, t, c0, a0 = self._T[idx], self._t[idx], self._cloud0[idx], self._action0[idx]
         rows = [c0 + t, c0 + T]  # state, goal
         if self.cfg.conditioning == "subgoal":
-            rows.append((c0[:, None] + torch.minimum(t[:, None] + self._j, T[:, None])).reshape(-1))
+            sub = subgoal_indices(t, self.cfg.subgoal_step, self.cfg.n_subgoals, T)
+            rows.append((c0[:, None] + sub).reshape(-1))
         cloud_rows = torch.cat(rows)
         clouds = self.clouds[cloud_rows] if pts is None else self.clouds[cloud_rows][:, pts]
 
@@ -204,7 +220,7 @@ class TrainingSampler:
         a_idx = torch.minimum(t[:, None] + self._h, T[:, None] - 1)  # (B, H) index within the episode
         chunk = self.actions[a0[:, None] + a_idx]  # (B, H, 7)
         prev = torch.where((t > 0)[:, None], self.actions[a0 + torch.clamp(t - 1, min=0)], self._home)
-        both = rotate_actions_torch(torch.cat([chunk, prev[:, None]], dim=1), angles)
+        both = rotate_actions(torch.cat([chunk, prev[:, None]], dim=1), angles)
         gamma = self._gamma(a_idx, T)
         action = torch.cat([self.normalizer.normalize_action(both[:, :-1]), gamma[..., None]], dim=-1)
         prev = self.normalizer.normalize_prev_action(both[:, -1])

@@ -34,12 +34,21 @@ def register(sub) -> None:
     )
     e.add_argument("--out", required=True, help="output folder")
     e.add_argument("--config", default=None, help="a YAML file of EvalConfig fields (default: the defaults)")
-    e.add_argument("--goals", default=None, help="goal diameters in cm, comma-separated (default 8,10,12)")
+    e.add_argument(
+        "--goals",
+        "--goals-cm",
+        dest="goals",
+        default=None,
+        help="goal bowl diameters in cm, comma-separated, within 7-12 (default 8,10,12)",
+    )
     e.add_argument("--runs", type=int, default=None, help="episodes per goal (default 3)")
     e.add_argument(
         "--heights",
+        "--heights-cm",
+        dest="heights",
         default=None,
-        help="initial cylinder heights in m; run r uses the (r mod len)-th (default 0.055,0.065,0.075)",
+        help="initial cylinder heights in cm (as for collect), within 5-8; run r uses the (r mod len)-th "
+        "(default 5.5,6.5,7.5)",
     )
     e.add_argument("--workers", type=int, default=None, help="parallel worker processes (default 1)")
     e.add_argument("--no-projection", action="store_true", help="execute the raw policy actions")
@@ -92,7 +101,10 @@ def eval_overrides(args) -> list[str]:
     if args.goals is not None:
         out.append(f"goals_cm={_floats(args.goals, '--goals')}")
     if args.heights is not None:
-        out.append(f"heights_m={_floats(args.heights, '--heights')}")
+        heights_cm = _floats(args.heights, "--heights")
+        if any(h < 1.0 for h in heights_cm):
+            raise ValueError(f"--heights {args.heights}: heights are in cm (5-8); these look like metres")
+        out.append(f"heights_m={[round(h / 100.0, 6) for h in heights_cm]}")
     for flag, key in (
         ("runs", "runs"),
         ("workers", "workers"),

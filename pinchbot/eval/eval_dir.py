@@ -3,8 +3,9 @@
 ::
 
     EVAL_DIR/
-      eval.json                 what was evaluated: the episode source's identity (a hash of a policy's
-                                weights, config and normaliser; or "demonstrator") and the loop settings
+      eval.json                 what was evaluated ("format": "pinchbot-eval"): the episode source's
+                                identity (a hash of a policy's weights, config and normaliser; or
+                                "demonstrator") and the loop settings
       episodes/<goal>_run<r>.json   one finished episode's record (written last, atomically: it marks
                                     the episode finished)
       episodes/<goal>_run<r>.npz    its observed clouds and the goal (optional)
@@ -31,6 +32,7 @@ import numpy as np
 from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, read_json
 
 META = "eval.json"
+EVAL_FORMAT = "pinchbot-eval"  # eval.json's marker: this package wrote the folder
 EPISODES = "episodes"
 SUMMARY_MD = "summary.md"
 SUMMARY_CSV = "summary.csv"

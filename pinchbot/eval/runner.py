@@ -38,6 +38,7 @@ from pinchbot.eval.sources import DEMONSTRATOR, episode_source
 from pinchbot.eval.tables import write_eval_summary
 from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M
 from pinchbot.sim.env import PinchPotEnv
+from pinchbot.utils.device import resolve_device
 
 __all__ = ["DEMONSTRATOR", "EvalConfig", "evaluate", "make_env", "run_episode"]
 
@@ -102,7 +103,7 @@ class EvalConfig:
         for k in ("workers", "device", "save_clouds", "goals_cm", "runs"):
             d.pop(k)
         d["rollout"].pop("keep_clouds")
-        return {"source": source.identity(), "config": d}
+        return {"format": ed.EVAL_FORMAT, "source": source.identity(), "config": d}
 
 
 def make_env(max_actions: int, gamma_threshold: float = 0.95) -> PinchPotEnv:
@@ -166,6 +167,7 @@ def evaluate(
     ``cache_dir`` holds the goal demonstrations (default ``out_dir/goals``; share it between evaluations).
     """
     cfg = cfg or EvalConfig()
+    resolve_device(cfg.device, "eval.device")
     source = episode_source(policy)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

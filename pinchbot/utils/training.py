@@ -4,7 +4,7 @@ A run folder holds, whatever the trainer::
 
     RUN_DIR/
       config.yaml      the resolved config (every preset value filled in); checked on resume
-      run.json         {"step", "total_steps", "finished", ...the trainer's provenance}
+      run.json         {"format": "pinchbot-run", "step", "total_steps", "finished", ...provenance}
       log.csv          the trainer's curve (rewritten so it never runs ahead of the checkpoint)
       checkpoint/      what a resume needs, replaced atomically as a whole:
         <weights>.safetensors ...   the trainer's weight files
@@ -38,6 +38,7 @@ LOG_CSV = "log.csv"
 CHECKPOINT = "checkpoint"
 STATE = "state.safetensors"
 LR_SCHEDULES = ("cosine", "linear", "constant", "constant_with_warmup")
+RUN_FORMAT = "pinchbot-run"  # run.json's marker: this package wrote the folder
 
 
 def flat_dict(d: dict, prefix: str = "") -> dict:
@@ -92,7 +93,7 @@ class TrainingRun:
         return read_run_info(self.out)
 
     def write_info(self, info: dict) -> None:
-        atomic_write_json(self.out / RUN_INFO, info)
+        atomic_write_json(self.out / RUN_INFO, {"format": RUN_FORMAT, **info})
 
     def check_data(self, fingerprint: str, name: str) -> None:
         """Refuse to resume on other data than the run started with (by content, not by path)."""
