@@ -13,13 +13,8 @@ import numpy as np
 import pytest
 
 from pinchbot.data.episode import Episode
-from pinchbot.data.store import (
-    EpisodeStore,
-    EpisodeStoreWriter,
-    IncompleteStoreError,
-    read_episodes,
-    write_episodes,
-)
+from pinchbot.data.store import EpisodeStore, IncompleteStoreError, read_episodes
+from pinchbot.data.store_writer import EpisodeStoreWriter, write_episodes
 from pinchbot.data.synthetic import synthetic_episode
 from pinchbot.frames import HOME_ACTION
 

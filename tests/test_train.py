@@ -183,7 +183,7 @@ def test_a_pickled_checkpoint_is_refused(tmp_path, episodes):
 
 
 def test_a_killed_run_loses_at_most_the_steps_since_its_last_checkpoint(tmp_path, episodes):
-    from pinchbot.data.store import write_episodes
+    from pinchbot.data.store_writer import write_episodes
 
     data = tmp_path / "demos.zarr"
     write_episodes(data, episodes)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from pinchbot.config import load_config
-from pinchbot.data.store import write_episodes
+from pinchbot.data.store_writer import write_episodes
 from pinchbot.data.synthetic import synthetic_episode
 from pinchbot.policy import run_dir as rd
 from pinchbot.policy.train import TrainConfig, train_policy

@@ -27,7 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from pinchbot.data.episode import Episode
+from pinchbot.data.store_writer import EpisodeStoreWriter
 from pinchbot.frames import N_POINTS, reference_rx_step, reference_rz_window
+from pinchbot.metrics import bowl_diameter
 from pinchbot.utils.io import check_cloud_units
 
 CLOUD_RE = re.compile(r"^unnormalized_pointcloud(\d+)\.npy$")
@@ -136,8 +138,6 @@ def read_legacy_trajectory(
     if meta_path.exists():
         height, diameter, seed, source = _read_meta(meta_path, source)
     else:
-        from pinchbot.metrics import bowl_diameter
-
         z = clouds[0][:, 2]
         height = float(np.percentile(z, 99) - np.percentile(z, 1))
         diameter = float(bowl_diameter(clouds[-1]))
@@ -224,7 +224,6 @@ def import_legacy(
     metres in the robot base frame (a millimetre cloud is an error saying so). ``out`` may not be
     ``src_dir`` or lie inside it, and ``overwrite`` replaces only an episode store.
     """
-    from pinchbot.data.store import EpisodeStoreWriter
 
     log = log or (lambda s: None)
     reports = []

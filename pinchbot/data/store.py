@@ -284,13 +284,3 @@ def read_episodes(path: str | Path) -> list[Episode]:
 def verify_store(path: str | Path, partial: bool = True) -> dict:
     """Full check of a store; raises ``DamagedStoreError`` naming the first damaged array and chunk."""
     return EpisodeStore(path, partial=partial).verify()
-
-
-def __getattr__(name: str):
-    # The writer lives in store_writer (it imports this module); ``from pinchbot.data.store import
-    # EpisodeStoreWriter, write_episodes`` keeps working.
-    if name in ("EpisodeStoreWriter", "write_episodes"):
-        from pinchbot.data import store_writer
-
-        return getattr(store_writer, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -33,7 +33,7 @@ import numpy as np
 from pinchbot.config import load_config
 from pinchbot.control.projection import ProjectionConfig
 from pinchbot.control.rollout import RolloutConfig
-from pinchbot.data.store import write_episodes
+from pinchbot.data.store_writer import write_episodes
 from pinchbot.eval.runner import EvalConfig, evaluate
 from pinchbot.eval.tables import TableRow, ablation_table, actions_table, results_table
 from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M

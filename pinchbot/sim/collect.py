@@ -48,7 +48,7 @@ def collect_demonstrations(
         raise ValueError(f"workers must be >= 1, got {workers}")
     from tqdm import tqdm
 
-    from pinchbot.data.store import EpisodeStoreWriter
+    from pinchbot.data.store_writer import EpisodeStoreWriter
 
     jobs = plan_episodes(n, seed, diameters_m, heights_m)
     for h, d, _ in jobs:
