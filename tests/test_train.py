@@ -178,12 +178,12 @@ def test_a_pickled_checkpoint_is_refused(tmp_path, episodes):
     with pytest.raises(ValueError, match="pickled"):
         load_policy(run)
     torch.save({"step": 1, "code": policy.model}, run / rd.CHECKPOINT / rd.STATE)
-    with pytest.raises(ValueError, match="refused"):
+    with pytest.raises(ValueError, match="pickled"):
         train_policy(cfg, episodes, run, progress=False)
 
 
 def test_a_killed_run_loses_at_most_the_steps_since_its_last_checkpoint(tmp_path, episodes):
-    from pinchbot.data.store import write_episodes
+    from pinchbot.data.store_writer import write_episodes
 
     data = tmp_path / "demos.zarr"
     write_episodes(data, episodes)

@@ -8,8 +8,8 @@ Angle conventions are applied exactly as the reference's loader does (its ``_fix
 run once on every raw action file before normalising): first the Rz sequence
 (``frames.reference_rz_window``), then ONE Rx step (``frames.reference_rx_step``: Rx < -45 -> +360,
 else Rx > 45 -> -360). The step is applied once, to the raw files only: it is not idempotent (a raw
-Rx of -310.7 deg becomes 49.3 deg, the top of the real range quoted in MISSION.md, and applying the
-step again would send it back), so stored episodes already hold the converted values.
+Rx of -310.7 deg becomes 49.3 deg, the top of the real range quoted in docs/conventions.md [action],
+and applying the step again would send it back), so stored episodes already hold the converted values.
 
 Optional ``TrajectoryK/pinchbot_meta.json`` (written by ``export_legacy``, not part of the public
 layout) carries initial height, goal diameter, seed and source; without it the height is estimated
@@ -27,7 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from pinchbot.data.episode import Episode
+from pinchbot.data.store_writer import EpisodeStoreWriter
 from pinchbot.frames import N_POINTS, reference_rx_step, reference_rz_window
+from pinchbot.metrics import bowl_diameter
+from pinchbot.utils.io import check_cloud_units
 
 CLOUD_RE = re.compile(r"^unnormalized_pointcloud(\d+)\.npy$")
 ACTION_RE = re.compile(r"^action7d_unnormalized(\d+)\.npy$")
@@ -112,6 +115,10 @@ def read_legacy_trajectory(
             raise LegacyFormatError(f"{path}: cloud of shape {c.shape}, other clouds have {clouds[0].shape}")
         if not np.issubdtype(c.dtype, np.number) or not np.all(np.isfinite(c)):
             raise LegacyFormatError(f"{path}: cloud holds NaN/inf or non-numbers")
+        try:
+            check_cloud_units(c, str(path), in_workspace=True)
+        except ValueError as e:
+            raise LegacyFormatError(str(e)) from None
         clouds.append(c.astype(np.float32))
     raw = []
     for j in range(n_actions):
@@ -129,17 +136,19 @@ def read_legacy_trajectory(
     meta_path = folder / META_NAME
     info = {"legacy_folder": folder.name}
     if meta_path.exists():
-        meta = json.loads(meta_path.read_text())
-        height, diameter = float(meta["initial_height_m"]), float(meta["goal_diameter_m"])
-        seed, source = int(meta.get("seed", -1)), str(meta.get("source", source))
+        height, diameter, seed, source = _read_meta(meta_path, source)
     else:
-        from pinchbot.metrics import bowl_diameter
-
         z = clouds[0][:, 2]
         height = float(np.percentile(z, 99) - np.percentile(z, 1))
         diameter = float(bowl_diameter(clouds[-1]))
         seed = -1
         info.update({"initial_height_estimated": True, "goal_diameter_measured": True})
+    for what, value in (("initial height", height), ("goal diameter", diameter)):
+        if not 0.0 < value < _MAX_SIZE_M:
+            raise LegacyFormatError(
+                f"{meta_path if meta_path.exists() else folder}: {what} {value * 100:.4g} cm is implausible "
+                f"(expected 0..{_MAX_SIZE_M * 100:.0f} cm); are the clouds or the meta in millimetres?"
+            )
     ep = Episode(
         clouds=clouds,
         actions=actions.astype(np.float32),
@@ -162,6 +171,30 @@ def read_legacy_trajectory(
         "goal_diameter_m": diameter,
     }
     return ep, report
+
+
+_MAX_SIZE_M = 0.5  # no clay cylinder or bowl is half a metre tall or wide
+
+
+def _read_meta(path: Path, source: str) -> tuple[float, float, int, str]:
+    """(initial height [m], goal diameter [m], seed, source) from ``pinchbot_meta.json``."""
+    try:
+        meta = json.loads(path.read_text())
+    except ValueError as e:
+        raise LegacyFormatError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise LegacyFormatError(f"{path}: expected a JSON object, got {type(meta).__name__}")
+    missing = [k for k in ("initial_height_m", "goal_diameter_m") if k not in meta]
+    if missing:
+        raise LegacyFormatError(f"{path}: missing {', '.join(missing)} (metres)")
+    try:
+        height, diameter = float(meta["initial_height_m"]), float(meta["goal_diameter_m"])
+        seed, source = int(meta.get("seed", -1)), str(meta.get("source", source))
+    except (TypeError, ValueError) as e:
+        raise LegacyFormatError(f"{path}: malformed value ({e})") from None
+    if source not in ("sim", "real"):
+        raise LegacyFormatError(f"{path}: source must be 'sim' or 'real', got {source!r}")
+    return height, diameter, seed, source
 
 
 def legacy_trajectory_folders(src_dir: str | Path) -> list[Path]:
@@ -187,14 +220,15 @@ def import_legacy(
     """Convert a legacy folder into an episode store at ``out``; returns one report per trajectory.
 
     An error names the file; with ``skip_bad`` it becomes a warning and the trajectory is skipped
-    (its report has ``"skipped": reason``). At least one trajectory must import.
+    (its report has ``"skipped": reason``). At least one trajectory must import. Clouds must be in
+    metres in the robot base frame (a millimetre cloud is an error saying so). ``out`` may not be
+    ``src_dir`` or lie inside it, and ``overwrite`` replaces only an episode store.
     """
-    from pinchbot.data.store import EpisodeStoreWriter
 
     log = log or (lambda s: None)
     reports = []
     writer = EpisodeStoreWriter(
-        out, attrs={"imported_from": str(Path(src_dir).resolve())}, overwrite=overwrite
+        out, attrs={"imported_from": str(Path(src_dir).resolve())}, overwrite=overwrite, inputs=[src_dir]
     )
     try:
         for folder in legacy_trajectory_folders(src_dir):

@@ -1,10 +1,8 @@
-"""Sub-commands: ``metrics``, ``eval`` (closed-loop evaluation) and ``experiment`` (the paper's tables)."""
+"""Sub-commands: ``metrics`` and ``eval`` (closed-loop evaluation on held-out goals)."""
 
 from __future__ import annotations
 
 import json
-
-EXPERIMENTS = ("table1", "table2", "table3", "fig-shapes", "fig-tsne")
 
 
 def register(sub) -> None:
@@ -22,10 +20,12 @@ def register(sub) -> None:
         "eval",
         help="closed-loop evaluation of a policy on held-out goals (resumable)",
         description="Run a trained policy closed-loop in the simulator on goal bowls made by the "
-        "demonstrator "
-        "with held-out seeds (>= 17000), with collision projection unless --no-projection. Writes one JSON "
-        "(+ .npz of clouds) per episode under OUT/episodes, a summary table (summary.md / .csv) and figures. "
-        "Run the same command again to resume an interrupted evaluation.",
+        "demonstrator with held-out seeds (>= 17000), with collision projection unless --no-projection. "
+        "Writes one JSON (+ .npz of clouds) per episode under OUT/episodes, a summary table "
+        "(summary.md / .csv) and figures. Run the same command again to resume an interrupted "
+        "evaluation; a retrained policy at the same path is not mixed with the old results. Settings are "
+        "an EvalConfig (pinchbot.eval.runner): --config FILE.yaml and trailing key=value overrides "
+        "(e.g. rollout.projection.margin_m=0.01) set any field; the flags below are shortcuts.",
     )
     e.add_argument(
         "--policy",
@@ -33,57 +33,43 @@ def register(sub) -> None:
         help="training run directory, or 'demonstrator' (the demonstrator's own result on each goal)",
     )
     e.add_argument("--out", required=True, help="output folder")
+    e.add_argument("--config", default=None, help="a YAML file of EvalConfig fields (default: the defaults)")
     e.add_argument(
-        "--goals", default="8,10,12", help="goal diameters in cm, comma-separated (default 8,10,12)"
+        "--goals",
+        "--goals-cm",
+        dest="goals",
+        default=None,
+        help="goal bowl diameters in cm, comma-separated, within 7-12 (default 8,10,12)",
     )
-    e.add_argument("--runs", type=int, default=3, help="episodes per goal (default 3)")
+    e.add_argument("--runs", type=int, default=None, help="episodes per goal (default 3)")
     e.add_argument(
         "--heights",
-        default="0.055,0.065,0.075",
-        help="initial cylinder heights in m; run r uses the (r mod len)-th (default 0.055,0.065,0.075)",
+        "--heights-cm",
+        dest="heights",
+        default=None,
+        help="initial cylinder heights in cm (as for collect), within 5-8; run r uses the (r mod len)-th "
+        "(default 5.5,6.5,7.5)",
     )
-    e.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    e.add_argument("--workers", type=int, default=None, help="parallel worker processes (default 1)")
     e.add_argument("--no-projection", action="store_true", help="execute the raw policy actions")
     e.add_argument("--margin-mm", type=float, default=None, help="projection margin in mm (default 15)")
     e.add_argument(
         "--start-step", type=int, default=None, help="first action index that may be projected (default 2)"
     )
-    e.add_argument("--max-actions", type=int, default=100, help="action cap per episode (default 100)")
+    e.add_argument("--max-actions", type=int, default=None, help="action cap per episode (default 100)")
     e.add_argument(
-        "--gamma-threshold", type=float, default=0.95, help="stop when gamma exceeds this (default 0.95)"
+        "--gamma-threshold", type=float, default=None, help="stop when gamma exceeds this (default 0.95)"
     )
     e.add_argument("--emd-every-step", action="store_true", help="also compute EMD after every action (slow)")
-    e.add_argument("--device", default="cpu", help="torch device for the policy (default cpu)")
+    e.add_argument("--device", default=None, help="torch device for the policy (default cpu)")
     e.add_argument(
         "--goal-cache",
         default=None,
         help="folder caching the goal demonstrations (default OUT/goals); share it between evaluations",
     )
     e.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    e.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="EvalConfig overrides")
     e.set_defaults(func=_eval)
-
-    x = sub.add_parser(
-        "experiment",
-        help="reproduce a table or figure of the paper in simulation (trains what it needs, resumable)",
-        description="NAME: table1 (encoder x {binary, progress, sub-goal} x goals 8/10/12), "
-        "table2 (# actions), "
-        "table3 (10 cm ablation: pre-training, no pre-training, no collision projection, regression), "
-        "fig-shapes (final shapes), fig-tsne (T-SNE of demonstration embeddings). Everything (data, "
-        "pre-trained encoders, policies, evaluations) is cached under OUT and reused by later runs and by "
-        "the other experiments. --budget small fits a 2-core CPU (<= 45 min per experiment); paper is "
-        "the full protocol for a GPU.",
-    )
-    x.add_argument("name", choices=EXPERIMENTS)
-    x.add_argument("--out", required=True, help="experiment folder (shared by all experiments)")
-    x.add_argument(
-        "--budget",
-        default="small",
-        choices=("small", "paper", "tiny"),
-        help="small (CPU, default), paper (GPU), tiny (smoke test)",
-    )
-    x.add_argument("--workers", type=int, default=None, help="evaluation workers (default: the budget's)")
-    x.add_argument("--device", default=None, help="training device (default: the budget's)")
-    x.set_defaults(func=_experiment)
 
 
 def _metrics(args) -> int:
@@ -99,57 +85,58 @@ def _metrics(args) -> int:
     return 0
 
 
-def _floats(text: str, what: str) -> tuple:
+def _floats(text: str, what: str) -> list:
     try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
+        values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ValueError(f"{what} must be comma-separated numbers, got {text!r}") from None
+    if not values:
+        raise ValueError(f"{what} must name at least one number, got {text!r}")
+    return values
+
+
+def eval_overrides(args) -> list[str]:
+    """The ``key=value`` overrides of an EvalConfig that the shortcut flags stand for."""
+    out = []
+    if args.goals is not None:
+        out.append(f"goals_cm={_floats(args.goals, '--goals')}")
+    if args.heights is not None:
+        heights_cm = _floats(args.heights, "--heights")
+        if any(h < 1.0 for h in heights_cm):
+            raise ValueError(f"--heights {args.heights}: heights are in cm (5-8); these look like metres")
+        out.append(f"heights_m={[round(h / 100.0, 6) for h in heights_cm]}")
+    for flag, key in (
+        ("runs", "runs"),
+        ("workers", "workers"),
+        ("device", "device"),
+        ("max_actions", "rollout.max_actions"),
+        ("gamma_threshold", "rollout.gamma_threshold"),
+        ("start_step", "rollout.projection.start_step"),
+    ):
+        if getattr(args, flag) is not None:
+            out.append(f"{key}={getattr(args, flag)}")
+    if args.margin_mm is not None:
+        out.append(f"rollout.projection.margin_m={args.margin_mm / 1000.0}")
+    if args.no_projection:
+        out.append("rollout.projection.enabled=false")
+    if args.emd_every_step:
+        out.append("rollout.emd_every_step=true")
+    return out + list(args.overrides)
 
 
 def _eval(args) -> int:
     from pathlib import Path
 
-    from pinchbot.control.projection import ProjectionConfig
-    from pinchbot.control.rollout import RolloutConfig
-    from pinchbot.eval.runner import DEMONSTRATOR, EvalConfig, evaluate
+    from pinchbot.config import load_config
+    from pinchbot.eval.plots import eval_figures
+    from pinchbot.eval.runner import EvalConfig, evaluate
     from pinchbot.eval.tables import eval_summary
 
-    if args.policy != DEMONSTRATOR and not Path(args.policy).is_dir():
-        raise FileNotFoundError(f"--policy {args.policy}: no such training run directory")
-    proj = ProjectionConfig(enabled=not args.no_projection)
-    if args.margin_mm is not None:
-        proj.margin_m = args.margin_mm / 1000.0
-    if args.start_step is not None:
-        proj.start_step = args.start_step
-    proj.__post_init__()
-    cfg = EvalConfig(
-        goals_cm=_floats(args.goals, "--goals"),
-        runs=args.runs,
-        heights_m=_floats(args.heights, "--heights"),
-        workers=args.workers,
-        device=args.device,
-        rollout=RolloutConfig(
-            gamma_threshold=args.gamma_threshold,
-            max_actions=args.max_actions,
-            emd_every_step=args.emd_every_step,
-            projection=proj,
-        ),
-    )
+    cfg = load_config(EvalConfig, args.config, eval_overrides(args))
     evaluate(args.policy, args.out, cfg, cache_dir=args.goal_cache)
     if not args.no_figures:
-        from pinchbot.eval.plots import eval_figures
-
         for path in eval_figures(args.out):
             print(f"figure: {path}")
     print(eval_summary(args.out).markdown())
     print(f"results: {Path(args.out) / 'summary.md'}")
-    return 0
-
-
-def _experiment(args) -> int:
-    from pinchbot.eval.experiments import run_experiment
-
-    paths = run_experiment(args.name, args.out, budget=args.budget, workers=args.workers, device=args.device)
-    for p in paths:
-        print(p)
     return 0
