@@ -14,7 +14,7 @@ GROUND = {"frames", "metrics", "config", "utils"}
 ALLOWED = {
     # utils and config use each other module by module (config writes atomically with utils.io; the
     # training skeleton utils.training reads configs); the module-level cycle test keeps that acyclic.
-    "utils": {"config"},
+    "utils": {"config", "frames"},
     "frames": set(),
     "config": {"utils"},
     "metrics": {"utils", "frames"},

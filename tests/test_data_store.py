@@ -116,7 +116,7 @@ def test_interrupted_write_leaves_no_store_that_loads_as_complete(tmp_path):
     path = tmp_path / "killed.zarr"
     script = textwrap.dedent(f"""
         import sys, time
-        from pinchbot.data.store import EpisodeStoreWriter
+        from pinchbot.data.store_writer import EpisodeStoreWriter
         from pinchbot.data.synthetic import synthetic_episode
         w = EpisodeStoreWriter({str(path)!r})
         for k in range(10_000):

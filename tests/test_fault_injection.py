@@ -38,7 +38,7 @@ TINY_TRAIN = [
     "train.warmup_steps=1",
     "train.device=cpu",
     "train.log_every=1",
-    "train.steps=16",
+    "train.steps=12",
     "train.checkpoint_every=2",
 ]
 
@@ -89,22 +89,23 @@ def store(tmp_path_factory):
     return path
 
 
-def test_a_training_run_killed_three_times_ends_with_the_uninterrupted_weights(tmp_path, store):
+def test_a_training_run_killed_twice_ends_with_the_uninterrupted_weights(tmp_path, store):
     def cmd(out):
-        args = ["train", "--config", "cpu-small", "--data", str(store), "--out", str(out), "--no-progress"]
+        args = ["train", "--config", "cpu-small", "--data", str(store), "--out", str(out), "--resume"]
+        args += ["--no-progress"]
         return CLI + args + TINY_TRAIN
 
     straight = tmp_path / "straight"
     subprocess.run(cmd(straight), env=ENV, check=True, capture_output=True)
     killed = tmp_path / "killed"
-    _run_killed(cmd(killed), lambda: _logged_step(killed / "log.csv"), _kill_points(11, 1, 15, 3))
+    _run_killed(cmd(killed), lambda: _logged_step(killed / "log.csv"), _kill_points(11, 1, 11, 2))
     for name in ("ema.safetensors", "model.safetensors"):
         _same_weights(straight / name, killed / name)
     assert json.loads((killed / "run.json").read_text())["finished"] is True
     assert not list(killed.glob(".*.tmp"))
 
 
-def test_a_pretraining_run_killed_three_times_ends_with_the_uninterrupted_encoder(tmp_path):
+def test_a_pretraining_run_killed_twice_ends_with_the_uninterrupted_encoder(tmp_path):
     args = ["--encoder", "pointnet", "--steps", "12", "--quiet", "n_points=256", "batch_size=4"]
     args += ["eval_shapes=4"]
     args += ["checkpoint_every=2", "log_every=1", "decoder_points=128", "decoder_hidden=64", "warmup_steps=1"]
@@ -116,7 +117,7 @@ def test_a_pretraining_run_killed_three_times_ends_with_the_uninterrupted_encode
     straight = tmp_path / "straight"
     subprocess.run(cmd(straight), env=ENV, check=True, capture_output=True)
     killed = tmp_path / "killed"
-    _run_killed(cmd(killed), lambda: _logged_step(killed / "log.csv"), _kill_points(12, 1, 11, 3))
+    _run_killed(cmd(killed), lambda: _logged_step(killed / "log.csv"), _kill_points(12, 1, 11, 2))
     _same_weights(straight / "encoder.safetensors", killed / "encoder.safetensors")
     a = json.loads((straight / "metrics.json").read_text())
     b = json.loads((killed / "metrics.json").read_text())

@@ -109,7 +109,7 @@ def _episode_spec(args, policy):
     """EpisodeSpec for ``--goal`` and the sub-goal schedule the policy needs (or None)."""
     from pinchbot.control.subgoals import SubgoalSchedule
     from pinchbot.eval.goals import goal_episode, goal_specs
-    from pinchbot.eval.runner import policy_subgoal_spec
+    from pinchbot.eval.sources import policy_subgoal_spec
     from pinchbot.robot.run import EpisodeSpec
     from pinchbot.utils.io import load_cloud
 
