@@ -143,7 +143,7 @@ def test_table_one_has_the_papers_rows_and_columns_and_reads_every_number_from_e
     assert table.cells[(0, "10 cm", "cd")].mean == pytest.approx(
         json.loads((a / "episodes" / "goal100mm_run0.json").read_text())["final"]["cd_mm"]
     )
-    assert "123.4 ± 0.0" in table.markdown()
+    assert "123.4 ± — (1)" in table.markdown()  # one episode: its sample std is undefined
     csv_text = table.csv()
     assert csv_text.splitlines()[0].startswith("encoder,variant,8cm_cd_mean,8cm_cd_std,8cm_cd_n")
     assert str(b) in csv_text

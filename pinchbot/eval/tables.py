@@ -1,8 +1,12 @@
 """Result tables (markdown + CSV) built only from episode files on disk.
 
-Every number in a table is the mean / std (numpy's population std, ddof 0) over the finished
-episode JSONs of one evaluation folder (``<eval_dir>/episodes/*.json``, written by
-:mod:`pinchbot.eval.runner`); the CSV lists how many episodes and which folder each cell came from.
+Every cell reads ``mean ± std (n)``: the mean and the sample standard deviation (ddof 1) over the
+n finished episode JSONs of one evaluation folder (``<eval_dir>/episodes/*.json``, written by
+:mod:`pinchbot.eval.runner`); the CSV lists n and which folder each cell came from. Under each table,
+the comparisons the paper makes (rows that differ in one label: encoder vs encoder for the same
+variant, a variant vs its group's reference) get a paired test on the episodes the two rows share
+(same goal and run, hence the same initial height and seeds): the mean difference and the p-value of
+the two-sided Wilcoxon signed-rank test (:mod:`pinchbot.eval.stats` says why that test).
 The sampling-floor note of :mod:`pinchbot.metrics` is printed beside every table.
 
 Metrics (final state vs goal): ``cd`` CD [mm], ``emd`` EMD [mm], ``mse`` squared diameter error
@@ -17,8 +21,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
+from pinchbot.eval.stats import TEST_NAME, PairedTest, mean_std_n, paired_test
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.utils.io import atomic_write_text
 
@@ -50,27 +53,69 @@ def load_episodes(eval_dir: str | Path, goal_cm: float | None = None) -> list[di
     return out
 
 
+def pair_key(record: dict) -> tuple:
+    """What pairs an episode with its counterpart in another row: goal, run, initial height, goal seed."""
+    return (
+        round(float(record["goal_cm"]), 6),
+        int(record["run"]),
+        round(float(record.get("height_m", 0.0)), 6),
+        record.get("goal_seed"),
+    )
+
+
 @dataclass
 class Cell:
-    """mean / std over ``n`` episodes of one metric; ``files`` are the episode JSONs used."""
+    """mean / sample std (ddof 1) over ``n`` episodes of one metric; ``files`` are the episode JSONs
+    used; ``values`` maps each episode's :func:`pair_key` to its value (for the paired tests)."""
 
     mean: float | None
     std: float | None
     n: int
     files: list = field(default_factory=list)
+    values: dict = field(default_factory=dict)
 
     @classmethod
     def of(cls, records: list[dict], metric: str) -> Cell:
-        values = [METRICS[metric][1](r) for r in records]
-        values = [float(v) for v in values if v is not None]
-        if not values:
-            return cls(None, None, 0, [])
-        return cls(float(np.mean(values)), float(np.std(values)), len(values), [r["_file"] for r in records])
+        used = [(r, METRICS[metric][1](r)) for r in records]
+        used = [(r, float(v)) for r, v in used if v is not None]
+        mean, std, n = mean_std_n(v for _, v in used)
+        return cls(mean, std, n, [r["_file"] for r, _ in used], {pair_key(r): v for r, v in used})
 
     def text(self, digits: int) -> str:
+        """``mean ± std (n)``; the std reads ``—`` for a single episode, the cell ``—`` for none."""
         if self.mean is None:
             return "—"
-        return f"{self.mean:.{digits}f} ± {self.std:.{digits}f}"
+        std = "—" if self.std is None else f"{self.std:.{digits}f}"
+        return f"{self.mean:.{digits}f} ± {std} ({self.n})"
+
+
+def comparison_pairs(rows: list, within: str = "reference") -> list[tuple[int, int]]:
+    """Row index pairs (a, b) the paper compares: rows whose labels differ only in the first label
+    (encoder vs encoder for the same variant), and rows sharing the first label (the same encoder):
+    ``within="reference"`` pairs the group's first row with each other one (Table III: pre-training
+    vs none, projection vs none, diffusion vs regression), ``"all"`` every pair of the group (Table I:
+    binary vs progress vs sub-goal). Rows with fewer than two labels are not compared."""
+    if within not in ("reference", "all"):
+        raise ValueError(f"within must be 'reference' or 'all', got {within!r}")
+    idx = [i for i, r in enumerate(rows) if len(r.labels) >= 2]
+    out, across = [], []
+    for a_pos, a in enumerate(idx):
+        for b in idx[a_pos + 1 :]:
+            la, lb = tuple(rows[a].labels), tuple(rows[b].labels)
+            if la[0] != lb[0] and la[1:] == lb[1:]:
+                across.append((a, b))
+            elif la[0] == lb[0] and la[1:] != lb[1:]:
+                first = min(i for i in idx if rows[i].labels[0] == la[0])
+                if within == "all" or a == first:
+                    out.append((a, b))
+    return out + across
+
+
+def _comparison_label(a: tuple, b: tuple) -> str:
+    diff = [k for k in range(len(a)) if a[k] != b[k]]
+    same = [a[k] for k in range(len(a)) if k not in diff]
+    what = " vs ".join([" ".join(a[k] for k in diff), " ".join(b[k] for k in diff)])
+    return f"{what} ({', '.join(same)})" if same else what
 
 
 @dataclass
@@ -92,6 +137,41 @@ class Table:
     groups: list  # [(label, goal_cm or None)]
     metrics: list
     cells: dict  # (row index, group label, metric) -> Cell
+    compare: list = field(default_factory=list)  # [(row a, row b)] for the paired tests
+
+    def tests(self) -> dict:
+        """(row a, row b, group label, metric) -> :class:`PairedTest` of a - b over the paired episodes."""
+        return {
+            (a, b, g, m): paired_test(self.cells[(a, g, m)].values, self.cells[(b, g, m)].values)
+            for a, b in self.compare
+            for g, _ in self.groups
+            for m in self.metrics
+        }
+
+    def tests_markdown(self) -> str:
+        """The paired comparisons as a second table (empty without comparisons)."""
+        if not self.compare:
+            return ""
+        cols = [(g, m) for g, _ in self.groups for m in self.metrics]
+        head = ["Comparison (Δ = first − second)"] + [(f"{g} " if g else "") + METRICS[m][0] for g, m in cols]
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        tests = self.tests()
+        for a, b in self.compare:
+            vals = []
+            for g, m in cols:
+                t: PairedTest = tests[(a, b, g, m)]
+                text = t.text(METRICS[m][2])
+                vals.append(f"**{text}**" if t.p_value is not None and t.p_value < 0.05 else text)
+            label = _comparison_label(tuple(self.rows[a].labels), tuple(self.rows[b].labels))
+            lines.append("| " + " | ".join([label, *vals]) + " |")
+        lines += [
+            "",
+            f"_Paired tests ({TEST_NAME}) on the episodes both rows ran (same goal, run, initial height"
+            " and seeds): Δ the mean per-pair difference, p its p-value, (n) the pairs; bold: p < 0.05."
+            " With fewer than 6 pairs no difference can reach p < 0.05._",
+            "",
+        ]
+        return "\n".join(lines)
 
     def markdown(self) -> str:
         cols = [(g, m) for g, _ in self.groups for m in self.metrics]
@@ -115,10 +195,12 @@ class Table:
             "",
             f"_{SAMPLING_FLOOR_NOTE}_",
             "",
-            "_Mean ± std (ddof 0) over the episode files of each row; bold: best of its group._",
+            "_Mean ± sample std (ddof 1) (n episodes) over the episode files of each row;"
+            " bold: best of its group._",
             "",
         ]
-        return "\n".join(lines)
+        tests = self.tests_markdown()
+        return "\n".join(lines) + ("\n" + tests if tests else "")
 
     def _best(self) -> set:
         """Best (lowest) cell per column within each group of rows sharing the first label."""
@@ -162,19 +244,49 @@ class Table:
             w.writerow(list(row.labels) + vals + [str(row.eval_dir)])
         return buf.getvalue()
 
+    def tests_csv(self) -> str:
+        """One line per (comparison, group, metric): labels, n pairs, mean difference, p-value."""
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(["a", "b", "group", "metric", "n_pairs", "mean_diff", "p_value", "test"])
+        for (a, b, g, m), t in self.tests().items():
+            w.writerow(
+                [
+                    " / ".join(self.rows[a].labels),
+                    " / ".join(self.rows[b].labels),
+                    g,
+                    m,
+                    t.n_pairs,
+                    "" if t.mean_diff is None else f"{t.mean_diff:.6g}",
+                    "" if t.p_value is None else f"{t.p_value:.6g}",
+                    t.method,
+                ]
+            )
+        return buf.getvalue()
+
     def write(self, out_dir: str | Path) -> tuple[Path, Path]:
-        """Write ``<name>.md`` and ``<name>.csv`` atomically into ``out_dir``."""
+        """Write ``<name>.md`` and ``<name>.csv`` atomically into ``out_dir`` (and, when the table
+        has comparisons, ``<name>_tests.csv``); returns the first two."""
         out_dir = Path(out_dir)
         md, cs = out_dir / f"{self.name}.md", out_dir / f"{self.name}.csv"
         atomic_write_text(md, self.markdown())
         atomic_write_text(cs, self.csv())
+        if self.compare:
+            atomic_write_text(out_dir / f"{self.name}_tests.csv", self.tests_csv())
         return md, cs
 
 
 def build_table(
-    name: str, caption: str, row_header: tuple, rows: list[TableRow], groups: list, metrics: list[str]
+    name: str,
+    caption: str,
+    row_header: tuple,
+    rows: list[TableRow],
+    groups: list,
+    metrics: list[str],
+    within: str = "reference",
 ) -> Table:
-    """Read the episode files of every row and fill each (row, group, metric) cell."""
+    """Read the episode files of every row and fill each (row, group, metric) cell; the paired tests
+    compare the rows :func:`comparison_pairs` (``within``) picks."""
     for m in metrics:
         if m not in METRICS:
             raise ValueError(f"unknown table metric {m!r}; known: {sorted(METRICS)}")
@@ -184,7 +296,9 @@ def build_table(
             recs = load_episodes(row.eval_dir, goal_cm)
             for m in metrics:
                 cells[(i, label, m)] = Cell.of(recs, m)
-    return Table(name, caption, tuple(row_header), list(rows), list(groups), list(metrics), cells)
+    rows = list(rows)
+    compare = comparison_pairs(rows, within)
+    return Table(name, caption, tuple(row_header), rows, list(groups), list(metrics), cells, compare)
 
 
 def goal_groups(goals_cm) -> list:
@@ -200,6 +314,7 @@ def results_table(rows: list[TableRow], goals_cm=(8, 10, 12)) -> Table:
         rows,
         goal_groups(goals_cm),
         ["cd", "emd", "mse", "diam_err"],
+        within="all",
     )
 
 
@@ -212,6 +327,7 @@ def actions_table(rows: list[TableRow]) -> Table:
         rows,
         [("", None)],
         ["n_actions"],
+        within="all",
     )
 
 
@@ -228,7 +344,7 @@ def ablation_table(rows: list[TableRow], goal_cm: float = 10.0) -> Table:
 
 
 def eval_summary(eval_dir: str | Path) -> Table:
-    """Per-goal summary of one evaluation folder (mean and std), including # actions."""
+    """Per-goal summary of one evaluation folder (mean ± sample std (n)), including # actions."""
     recs = load_episodes(eval_dir)
     goals = sorted({float(r["goal_cm"]) for r in recs})
     rows = [TableRow((f"{g:g} cm",), Path(eval_dir)) for g in goals]
