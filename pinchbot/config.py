@@ -4,6 +4,12 @@ A config class is a (possibly nested) dataclass whose ``__post_init__`` rejects 
 sentence naming the field. ``load_config(Cls, "cpu-small", ["policy.horizon=8"])`` reads the preset
 ``pinchbot/configs/cpu-small.yaml`` (or a YAML path), applies the overrides and builds ``Cls``.
 Unknown keys are an error, never silently ignored.
+
+No override is silently overruled either: a config class may declare, as the class attribute
+``OVERRULED_BY = {"steps": "epochs"}``, that a field is ignored while another one is set (not None).
+An override of the overruled field (``train.steps=2``) while the overruling one stays set
+(``train.epochs: 1500`` from the preset) is then an error naming both fields; overriding both to a
+consistent pair (``train.epochs=null train.steps=2``) is fine.
 """
 
 from __future__ import annotations
@@ -60,8 +66,35 @@ def apply_overrides(data: dict, overrides: list[str] | None) -> dict:
     return data
 
 
-def from_dict(cls: type[T], data: dict | None, path: str = "") -> T:
-    """Build dataclass ``cls`` from a nested dict, rejecting unknown keys by name."""
+def override_keys(overrides: list[str] | None) -> set[str]:
+    """The dotted keys that ``key=value`` overrides set (``["train.steps=2"]`` -> ``{"train.steps"}``)."""
+    return {item.split("=", 1)[0].strip() for item in overrides or [] if "=" in item}
+
+
+def check_overruled(cls: type, data: dict, path: str, explicit: set[str]) -> None:
+    """Refuse an explicit override of a field that ``cls.OVERRULED_BY`` says another set field
+    overrules (the message names both fields and how to make the override count)."""
+    for field_name, by in getattr(cls, "OVERRULED_BY", {}).items():
+        key, by_key = f"{path}{field_name}", f"{path}{by}"
+        if key not in explicit or data.get(by) is None:
+            continue
+        if by_key in explicit:
+            raise ConfigError(
+                f"{key} and {by_key} are both overridden, but {by_key} overrules {key} when set; "
+                f"set {by_key}=null to use {key}, or leave {key} out"
+            )
+        raise ConfigError(
+            f"override {key}={data.get(field_name)!r} would be ignored: {by_key}={data[by]!r} (from the "
+            f"config) overrules it; add {by_key}=null to use {key}, or override {by_key} instead"
+        )
+
+
+def from_dict(cls: type[T], data: dict | None, path: str = "", explicit: set[str] | None = None) -> T:
+    """Build dataclass ``cls`` from a nested dict, rejecting unknown keys by name.
+
+    explicit: dotted keys set by overrides (see :func:`override_keys`), checked against each class's
+    ``OVERRULED_BY`` (see the module docstring).
+    """
     data = dict(data or {})
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -75,9 +108,11 @@ def from_dict(cls: type[T], data: dict | None, path: str = "") -> T:
         if dataclasses.is_dataclass(hint):
             if not isinstance(value, dict):
                 raise ConfigError(f"config section {path + name!r} must be a mapping, got {value!r}")
-            kwargs[name] = from_dict(hint, value, f"{path}{name}.")
+            kwargs[name] = from_dict(hint, value, f"{path}{name}.", explicit)
         else:
             kwargs[name] = _coerce(value, hint, path + name)
+    if explicit:
+        check_overruled(cls, data, path, explicit)
     return cls(**kwargs)
 
 
@@ -111,8 +146,11 @@ def to_dict(cfg: Any) -> dict:
 
 
 def load_config(cls: type[T], source: str | Path | None = None, overrides: list[str] | None = None) -> T:
-    """Preset or YAML path + overrides -> validated ``cls`` instance."""
-    return from_dict(cls, apply_overrides(read_yaml_source(source), overrides))
+    """Preset or YAML path + overrides -> validated ``cls`` instance (an override that another set
+    field would overrule is an error, see the module docstring)."""
+    return from_dict(
+        cls, apply_overrides(read_yaml_source(source), overrides), explicit=override_keys(overrides)
+    )
 
 
 def save_config(cfg: Any, path: str | Path) -> None:

@@ -17,6 +17,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 from pinchbot.config import ConfigError, check, load_config, save_config, to_dict
 from pinchbot.data.sampler import SamplerConfig
@@ -44,6 +45,8 @@ class TrainLoopConfig:
     seed: seeds weights, data order, rotations, diffusion noise.
     device: "auto" (GPU when Accelerate finds one), "cpu" or "cuda".
     """
+
+    OVERRULED_BY: ClassVar[dict] = {"steps": "epochs"}  # an override of steps with epochs set: an error
 
     steps: int = 1000
     epochs: float | None = None
