@@ -18,6 +18,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -56,6 +57,8 @@ class TrainLoopConfig:
     seed: seeds weights, data order, rotations, diffusion noise.
     device: "auto" (GPU when Accelerate finds one), "cpu" or "cuda".
     """
+
+    OVERRULED_BY: ClassVar[dict] = {"steps": "epochs"}  # an override of steps with epochs set: an error
 
     steps: int = 1000
     epochs: float | None = None
