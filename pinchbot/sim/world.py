@@ -26,7 +26,7 @@ from pinchbot.frames import (
     WORKSPACE_LOW,
     wrap_rz_deg,
 )
-from pinchbot.sim import clay
+from pinchbot.sim import clay, flow
 from pinchbot.sim.gripper import GripperConfig, ToolPose
 from pinchbot.sim.surface import sample_mesh, surface_mesh
 
@@ -110,13 +110,15 @@ class ClayWorld:
         self._cov = np.zeros(self.shape, dtype=np.float32)
         self._owner = np.full(self.shape, -1, dtype=np.int8)
         self._swept = np.zeros(self.shape, dtype=np.bool_)
-        self._visited = np.zeros(int(np.prod(self.shape)), dtype=np.int32)
-        self._dist = np.zeros(int(np.prod(self.shape)), dtype=np.int32)
-        self._source = np.zeros(int(np.prod(self.shape)), dtype=np.int64)
-        self._demand = np.zeros(int(np.prod(self.shape)), dtype=np.float32)
+        n_cells = int(np.prod(self.shape))
+        self._cells = np.zeros(n_cells, dtype=np.int64)  # the cells a finger covers in a sub-step
+        self._visited = np.zeros(n_cells, dtype=np.int32)
+        self._dist = np.zeros(n_cells, dtype=np.int32)
+        self._source = np.zeros(n_cells, dtype=np.int64)
+        self._buckets = np.full(flow.n_cost_buckets(self.shape), -1, dtype=np.int64)
+        self._demand = np.zeros(n_cells, dtype=np.float32)
         self._stamp = 0
         self._top_k = 0
-        self._last_window = None  # index box whose finger coverage is set
         self._mesh = None
         self.height_m = None
         self.torn = False
@@ -188,33 +190,30 @@ class ClayWorld:
         d = float(a[6])
         volume_before = self.volume_m3()
         step = 0.5 * self.h
-        moved = lost = 0.0
 
         # Approach along the tool axis, open at ``open_m``.
         start = pose.position_m - g.approach_m * pose.approach_axis
         n_app = int(np.ceil(g.approach_m / step))
+        tcps = start + (np.arange(1, n_app + 1) / n_app)[:, None] * (pose.position_m - start)
+        lo, hi = self._windows(pose.rotation, tcps, g.open_m)
         dirs = np.stack([pose.approach_axis, pose.approach_axis])
-        self._swept[:] = False
-        for s in range(1, n_app + 1):
-            tcp = start + (s / n_app) * (pose.position_m - start)
-            m, lst = self._finger_substep(pose.rotation, tcp, g.open_m, dirs)
-            moved, lost = moved + m, lost + lst
+        moved, lost = self._motion(pose.rotation, tcps, np.full(n_app, g.open_m), lo, hi, dirs, 0.0, 0.0)
 
         # Close from open_m to d: each finger moves (open_m - d) / 2 along the closing axis.
         travel = max(g.open_m - d, 0.0) / 2
         n_close = max(int(np.ceil(travel / step)), 1)
+        gaps = g.open_m - 2 * travel * np.arange(1, n_close + 1) / n_close
+        tcps = np.broadcast_to(pose.position_m, (n_close, 3))
+        boxes = [self._windows(pose.rotation, pose.position_m[None], gap) for gap in gaps]
+        lo, hi = np.concatenate([b[0] for b in boxes]), np.concatenate([b[1] for b in boxes])
         dirs = np.stack([pose.closing_axis, -pose.closing_axis])
-        self._swept[:] = False
-        for s in range(1, n_close + 1):
-            gap = g.open_m - 2 * travel * s / n_close
-            m, lst = self._finger_substep(pose.rotation, pose.position_m, gap, dirs)
-            moved, lost = moved + m, lost + lst
+        moved, lost = self._motion(pose.rotation, tcps, gaps, lo, hi, dirs, moved, lost)
 
         torn_now = self._tear(pose, d) if d < self.config.min_wall_m else 0.0
-        self._clear_coverage()
         self._update_top()
         self.n_pinches += 1
         self._mesh = None
+        volume = self.volume_m3()
         return {
             "clipped": bool(clipped),
             "clipped_dims": clipped,
@@ -225,13 +224,14 @@ class ClayWorld:
             "torn_this_pinch": torn_now > 0.0,
             "torn_volume_m3": self.torn_volume_m3,
             "unplaced_volume_m3": lost * self.h**3,
-            "volume_m3": self.volume_m3(),
-            "volume_change_m3": self.volume_m3() - volume_before,
+            "volume_m3": volume,
+            "volume_change_m3": volume - volume_before,
         }
 
     # -------------------------------------------------------------- internals
-    def _window(self, rot: np.ndarray, tcp: np.ndarray, gap: float) -> tuple[np.ndarray, np.ndarray]:
-        """Grid index box (lo, hi) around both fingers, cut above the clay (nothing to push there)."""
+    def _windows(self, rot: np.ndarray, tcps: np.ndarray, gap: float) -> tuple[np.ndarray, np.ndarray]:
+        """Grid index boxes (lo, hi), (n, 3) each, around both fingers at TCPs ``tcps`` (n, 3) [m] and
+        opening ``gap`` [m], cut above the clay (nothing to push there)."""
         g = self.config.gripper
         half_y = gap / 2 + g.thickness_m + g.curvature_m
         corners = np.array(
@@ -242,58 +242,50 @@ class ClayWorld:
                 for z in (-g.body_m, g.tip_m)
             ]
         )
-        world = tcp + corners @ rot.T
-        lo = np.floor((world.min(axis=0) - self.h - self.origin) / self.h).astype(np.int64)
-        hi = np.ceil((world.max(axis=0) + self.h - self.origin) / self.h).astype(np.int64) + 1
-        hi[2] = min(hi[2], self._top_k + WINDOW_HEADROOM_CELLS)
+        world = tcps[:, None, :] + (corners @ rot.T)[None]
+        lo = np.floor((world.min(axis=1) - self.h - self.origin) / self.h).astype(np.int64)
+        hi = np.ceil((world.max(axis=1) + self.h - self.origin) / self.h).astype(np.int64) + 1
+        hi[:, 2] = np.minimum(hi[:, 2], self._top_k + WINDOW_HEADROOM_CELLS)
         return np.clip(lo, 0, self.shape), np.clip(hi, 0, self.shape)
 
-    def _finger_substep(self, rot, tcp, gap, dirs) -> tuple[float, float]:
-        lo, hi = self._window(rot, tcp, gap)
-        if np.any(hi <= lo):
-            return 0.0, 0.0
-        self._clear_coverage()
-        self._last_window = (lo, hi)
-        n = clay.finger_coverage(
-            self.shape, self._cov, self._owner, lo, hi, self.origin, self.h, rot, tcp, gap, self._geom
-        )
-        if n == 0:
-            return 0.0, 0.0
-        self._stamp += 1
-        return clay.push_and_flow(
+    def _motion(self, rot, tcps, gaps, lo, hi, dirs, moved, lost) -> tuple[float, float]:
+        """Move the fingers through the sub-steps (TCPs, openings, index boxes); returns the volume
+        moved and the volume that found no place [cells], added to ``moved`` and ``lost``."""
+        moved, lost, self._stamp = clay.pinch_motion(
             self.occ,
             self._cov,
             self._owner,
             self._swept,
+            self._cells,
             self._visited,
             self._dist,
             self._source,
+            self._buckets,
             self._demand,
             self._stamp,
             lo,
             hi,
+            np.ascontiguousarray(tcps),
+            np.asarray(gaps, dtype=np.float64),
             self.origin,
             self.h,
+            rot,
+            self._geom,
             dirs,
             self.config.max_push_cells,
+            moved,
+            lost,
         )
+        return moved, lost
 
     def _update_top(self) -> None:
         filled = np.flatnonzero(self.occ.any(axis=(0, 1)))
         self._top_k = int(filled[-1]) + 1 if len(filled) else 0
 
-    def _clear_coverage(self) -> None:
-        w = self._last_window
-        if w is not None:
-            (i0, j0, k0), (i1, j1, k1) = w
-            self._cov[i0:i1, j0:j1, k0:k1] = 0.0
-            self._owner[i0:i1, j0:j1, k0:k1] = -1
-            self._last_window = None
-
     def _tear(self, pose: ToolPose, d: float) -> float:
         """Remove the clay left between the pads (a wall thinner than ``min_wall_m``) -> lost volume [m^3]."""
         g = self.config.gripper
-        lo, hi = self._window(pose.rotation, pose.position_m, d)
+        lo, hi = (b[0] for b in self._windows(pose.rotation, pose.position_m[None], d))
         idx = np.stack(np.meshgrid(*[np.arange(a, b) for a, b in zip(lo, hi)], indexing="ij"), -1).reshape(
             -1, 3
         )
