@@ -28,6 +28,16 @@ def register(sub) -> None:
     p.add_argument("--diameters", help="bowl diameters in cm, comma-separated (default: uniform 7-12)")
     p.add_argument("--heights", help="initial cylinder heights in cm, comma-separated (default: uniform 5-8)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="where demonstrations run: local processes (--workers) or a Ray cluster (default local; "
+        "ray needs pip install 'pinchbot[ray]'; its workers default to the cluster's CPUs)",
+    )
+    p.add_argument(
+        "--address", help="Ray cluster to join (e.g. auto, ray://head:10001; default: a local Ray instance)"
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing store")
     p.set_defaults(func=_collect)
 
@@ -48,9 +58,13 @@ def register(sub) -> None:
 
 def _collect(args) -> int:
     from pinchbot.sim.collect import collect_demonstrations
+    from pinchbot.utils.executor import make_executor
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    executor = make_executor(args.executor, args.workers, args.address)
     path = collect_demonstrations(
         args.out,
         args.episodes,
@@ -59,6 +73,7 @@ def _collect(args) -> int:
         _floats_cm(args.heights),
         workers=args.workers,
         overwrite=args.overwrite,
+        executor=executor,
     )
     print(f"wrote {args.episodes} episodes to {path}")
     return 0

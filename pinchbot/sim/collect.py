@@ -8,6 +8,7 @@ import numpy as np
 
 from pinchbot.sim.demonstrator import DIAMETER_RANGE_M, demonstrate
 from pinchbot.sim.world import HEIGHT_RANGE_M
+from pinchbot.utils.executor import Executor, LocalExecutor
 
 
 def plan_episodes(n: int, seed: int, diameters_m=None, heights_m=None) -> list[tuple[float, float, int]]:
@@ -36,8 +37,13 @@ def collect_demonstrations(
     workers: int = 1,
     overwrite: bool = False,
     progress: bool = True,
+    executor: Executor | None = None,
 ) -> Path:
-    """Run ``n`` demonstrations and write them atomically to the zarr store ``out``."""
+    """Run ``n`` demonstrations and write them atomically to the zarr store ``out``.
+
+    executor: where the demonstrations run (``pinchbot.utils.executor``; default
+    ``LocalExecutor(workers)``); the store is the same for every executor and worker count.
+    """
     from tqdm import tqdm
 
     from pinchbot.data.store import EpisodeStoreWriter
@@ -54,17 +60,9 @@ def collect_demonstrations(
     writer = EpisodeStoreWriter(out, attrs=attrs, overwrite=overwrite)
     bar = tqdm(total=n, desc="demonstrations", unit="ep", disable=not progress)
     try:
-        if workers > 1:
-            import multiprocessing as mp
-
-            with mp.get_context("fork").Pool(workers) as pool:
-                for ep in pool.imap(_run, jobs):
-                    writer.add(ep)
-                    bar.update()
-        else:
-            for job in jobs:
-                writer.add(_run(job))
-                bar.update()
+        for ep in (executor or LocalExecutor(workers)).map(_run, jobs):
+            writer.add(ep)
+            bar.update()
         return writer.finish()
     except BaseException:
         writer.abort()

@@ -1,0 +1,207 @@
+"""Fan-out of independent jobs (demonstrations, evaluation episodes) over processes or a Ray cluster.
+
+One small interface, two implementations:
+
+* ``LocalExecutor(workers)``: this machine's processes (``workers=1``: in this process, no pool);
+* ``RayExecutor(address=None)``: a Ray cluster (``address="auto"`` or ``"ray://host:10001"``), or a
+  local Ray instance when no address is given. ``ray`` is an optional extra:
+  ``pip install 'pinchbot[ray]'``.
+
+``executor.map(fn, items, initializer=None, initargs=())`` returns an iterator over
+``fn(item)`` for every item, **in the order of the items**, as soon as each next one is done (so a
+caller can store results while later ones still run). ``map_unordered`` yields ``(index, result)``
+pairs as they finish. ``initializer(*initargs)`` runs once in every worker before its first job
+(e.g. load a policy and make an env once per process; ``fn`` then finds them in a module global).
+
+Results do not depend on the executor or the number of workers as long as every job is a pure
+function of its item (its seeds are in the item): that is how collection and evaluation are written,
+so ``LocalExecutor(1)``, ``LocalExecutor(8)`` and ``RayExecutor()`` give identical results.
+``fn``, ``initializer`` and the items must be picklable (module-level functions).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, Protocol
+
+EXECUTORS = ("local", "ray")
+RAY_EXTRA_HINT = "pip install 'pinchbot[ray]'"
+
+
+class Executor(Protocol):
+    """Runs independent jobs; see the module docstring."""
+
+    def map(
+        self, fn: Callable, items: Iterable, initializer: Callable | None = None, initargs: tuple = ()
+    ) -> Iterator[Any]: ...
+
+    def map_unordered(
+        self, fn: Callable, items: Iterable, initializer: Callable | None = None, initargs: tuple = ()
+    ) -> Iterator[tuple[int, Any]]: ...
+
+
+class LocalExecutor:
+    """Processes on this machine; ``workers=1`` runs the jobs in this process.
+
+    start_method: how worker processes start ("spawn" by default: safe with torch and numba threads
+    on every platform; "fork" starts faster on Linux).
+    """
+
+    def __init__(self, workers: int = 1, start_method: str = "spawn"):
+        if not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+        self.workers = workers
+        self.start_method = start_method
+
+    def map(self, fn, items, initializer=None, initargs=()):
+        items = list(items)
+        results: dict[int, Any] = {}
+        nxt = 0
+        for i, res in self.map_unordered(fn, items, initializer, initargs):
+            results[i] = res
+            while nxt in results:
+                yield results.pop(nxt)
+                nxt += 1
+
+    def map_unordered(self, fn, items, initializer=None, initargs=()):
+        items = list(items)
+        if self.workers == 1 or len(items) <= 1:
+            if initializer is not None:
+                initializer(*initargs)
+            for i, item in enumerate(items):
+                yield i, fn(item)
+            return
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        pool = ProcessPoolExecutor(
+            min(self.workers, len(items)),
+            mp_context=mp.get_context(self.start_method),
+            initializer=initializer,
+            initargs=initargs,
+        )
+        try:
+            futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+        except BaseException:  # a job failed, Ctrl-C, or the caller stopped early: drop the rest
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+
+
+class _Worker:
+    """A Ray actor body: runs the initializer once, then jobs."""
+
+    def __init__(self, initializer, initargs):
+        if initializer is not None:
+            initializer(*initargs)
+
+    def run(self, fn, item):
+        return fn(item)
+
+
+class RayExecutor:
+    """Jobs as Ray tasks (or, with an initializer, on a pool of Ray actors that each ran it once).
+
+    address: the cluster to join (``"auto"``, ``"ray://head:10001"``); None starts a local instance
+    unless this process is already connected. workers: how many actors run jobs that need an
+    initializer (default: the cluster's CPUs). init_kwargs: passed to ``ray.init`` (e.g.
+    ``num_cpus=1``, ``runtime_env={...}`` to ship this package to a remote cluster). Ray starts (or
+    is joined) at the first ``map``, not here.
+    """
+
+    def __init__(self, address: str | None = None, workers: int | None = None, **init_kwargs):
+        try:
+            import ray
+        except ImportError as e:
+            raise ImportError(f"the Ray executor needs the optional extra 'ray': {RAY_EXTRA_HINT}") from e
+        if workers is not None and (not isinstance(workers, int) or workers < 1):
+            raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+        self._ray = ray
+        self.address = address
+        self.init_kwargs = {"include_dashboard": False, "log_to_driver": False, **init_kwargs}
+        self._workers = workers
+
+    @property
+    def workers(self) -> int:
+        """Actors for jobs with an initializer: as given, else the cluster's CPUs (connects)."""
+        self._connect()
+        return self._workers or max(int(self._ray.cluster_resources().get("CPU", 1)), 1)
+
+    def _connect(self) -> None:
+        if not self._ray.is_initialized():
+            self._ray.init(address=self.address, **self.init_kwargs)
+
+    def _actors(self, n, initializer, initargs):
+        actor = self._ray.remote(num_cpus=1)(_Worker)
+        return [actor.remote(initializer, initargs) for _ in range(n)]
+
+    def map(self, fn, items, initializer=None, initargs=()):
+        ray = self._ray
+        self._connect()
+        items = list(items)
+        if initializer is None:
+            task = ray.remote(num_cpus=1)(_call)
+            refs = [task.remote(fn, item) for item in items]
+            try:
+                for ref in refs:
+                    yield ray.get(ref)
+            except BaseException:
+                for ref in refs:
+                    ray.cancel(ref)
+                raise
+            return
+        from ray.util import ActorPool
+
+        actors = self._actors(min(self.workers, max(len(items), 1)), initializer, initargs)
+        try:
+            yield from ActorPool(actors).map(lambda a, item: a.run.remote(fn, item), items)
+        finally:
+            for a in actors:
+                ray.kill(a)
+
+    def map_unordered(self, fn, items, initializer=None, initargs=()):
+        ray = self._ray
+        self._connect()
+        items = list(items)
+        actors = self._actors(min(self.workers, max(len(items), 1)), initializer, initargs)
+        from ray.util import ActorPool
+
+        try:
+            pool = ActorPool(actors)
+            indexed = list(enumerate(items))
+            yield from pool.map_unordered(lambda a, job: _indexed(a, fn, job), indexed)
+        finally:
+            for a in actors:
+                ray.kill(a)
+
+
+def _call(fn, item):
+    return fn(item)
+
+
+def _indexed(actor, fn, job):
+    i, item = job
+    return actor.run.remote(_IndexedFn(fn, i), item)
+
+
+class _IndexedFn:
+    """fn(item) -> (i, fn(item)), picklable."""
+
+    def __init__(self, fn, i):
+        self.fn, self.i = fn, i
+
+    def __call__(self, item):
+        return self.i, self.fn(item)
+
+
+def make_executor(name: str = "local", workers: int = 1, address: str | None = None) -> Executor:
+    """An executor by name (``"local"`` or ``"ray"``; ``address`` only for Ray), or a ValueError."""
+    if name == "local":
+        if address is not None:
+            raise ValueError("--address is only for the Ray executor (--executor ray)")
+        return LocalExecutor(workers)
+    if name == "ray":
+        return RayExecutor(address=address, workers=workers if workers > 1 else None)
+    raise ValueError(f"executor must be one of {EXECUTORS}, got {name!r}")
