@@ -106,10 +106,10 @@ def test_a_training_run_killed_twice_ends_with_the_uninterrupted_weights(tmp_pat
 
 
 def test_a_pretraining_run_killed_twice_ends_with_the_uninterrupted_encoder(tmp_path):
-    args = ["--encoder", "pointnet", "--steps", "12", "--quiet", "n_points=256", "batch_size=4"]
+    args = ["--encoder", "pointnet", "--steps", "12", "--quiet", "--data", "builtin:seed=3,n=16,clay=0"]
+    args += ["n_points=256", "batch_size=4"]
     args += ["eval_shapes=4"]
     args += ["checkpoint_every=2", "log_every=1", "decoder_points=128", "decoder_hidden=64", "warmup_steps=1"]
-    args += ["--data", "builtin:seed=3,n=16,clay=0"]
 
     def cmd(out):
         return CLI + ["pretrain", "--out", str(out), *args]

@@ -287,11 +287,21 @@ def train_policy(
         ema.step(unwrapped.parameters())
         loss_value = float(loss.detach())
         logger.add(loss_value)
+        if progress and main and at_step + 1 == step + ESTIMATE_AFTER_STEPS and stop_at > at_step + 1:
+            rate = ESTIMATE_AFTER_STEPS / (time.perf_counter() - t0)
+            left = _minutes((stop_at - at_step - 1) / rate)
+            print(f"train {out.name}: {rate:.2f} steps/s, about {left} left", flush=True)
         if (at_step + 1) % tc.log_every == 0:
             logger.row(at_step + 1, schedule.get_last_lr()[0], time.perf_counter() - t0)
         return loss_value
 
     stop_at = total if stop_after_steps is None else min(total, step + int(stop_after_steps))
+    if progress and main:
+        how = f"train.epochs={tc.epochs}" if tc.epochs is not None else "train.steps"
+        print(
+            f"train {out.name}: {total} steps planned ({how}; batch {tc.batch_size} x "
+            f"{accelerator.num_processes} process(es)); this call runs steps {step + 1}..{stop_at}"
+        )
     t0 = time.perf_counter()
     try:
         train_steps(
@@ -307,6 +317,13 @@ def train_policy(
     finally:
         logger.close()
     return out
+
+
+ESTIMATE_AFTER_STEPS = 20  # the wall-time estimate is printed after this many steps
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
 
 
 class _Logger:
