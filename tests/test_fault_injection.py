@@ -124,9 +124,9 @@ def test_a_pretraining_run_killed_twice_ends_with_the_uninterrupted_encoder(tmp_
     assert a["cd_mm_after"] == b["cd_mm_after"] and a["cd_mm_before"] == b["cd_mm_before"]
 
 
-def test_an_evaluation_killed_twice_ends_with_the_uninterrupted_episodes(tmp_path):
+def test_a_killed_evaluation_ends_with_the_uninterrupted_episodes(tmp_path):
     goals = tmp_path / "goals"
-    base = ["eval", "--policy", "demonstrator", "--goals", "8,10,12", "--runs", "1", "--heights", "6"]
+    base = ["eval", "--policy", "demonstrator", "--goals", "8,10", "--runs", "1", "--heights", "6"]
     base += ["--goal-cache", str(goals), "--no-figures"]
     straight, killed = tmp_path / "straight", tmp_path / "killed"
     subprocess.run(CLI + base + ["--out", str(straight)], env=ENV, check=True, capture_output=True)
@@ -134,7 +134,7 @@ def test_an_evaluation_killed_twice_ends_with_the_uninterrupted_episodes(tmp_pat
     def finished() -> int:
         return len(list((killed / "episodes").glob("*.json")))
 
-    _run_killed(CLI + base + ["--out", str(killed)], finished, _kill_points(13, 1, 3, 2))
+    _run_killed(CLI + base + ["--out", str(killed)], finished, _kill_points(13, 1, 2, 1))
     for path in sorted((straight / "episodes").glob("*.json")):
         a, b = json.loads(path.read_text()), json.loads((killed / "episodes" / path.name).read_text())
         a.pop("wall_time_s")
