@@ -49,7 +49,7 @@ def _reset_accelerate() -> None:
 def collect(out: Path, n: int) -> Path:
     import numpy as np
 
-    from pinchbot.data.store import write_episodes
+    from pinchbot.data.store_writer import write_episodes
     from pinchbot.sim.demonstrator import demonstrate
 
     path = out / "demos.zarr"

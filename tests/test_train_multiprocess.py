@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from pinchbot.config import load_config
-from pinchbot.data.store import write_episodes
+from pinchbot.data.store_writer import write_episodes
 from pinchbot.data.synthetic import synthetic_episode
 from pinchbot.policy.train import TrainConfig, train_policy
 
