@@ -16,6 +16,7 @@ from pinchbot.cli import main
 from pinchbot.control.projection import ProjectionConfig
 from pinchbot.control.rollout import RolloutConfig
 from pinchbot.data.store import EpisodeStore
+from pinchbot.eval import eval_dir
 from pinchbot.frames import HOME_ACTION
 from pinchbot.robot.config import load_robot_config
 from pinchbot.robot.interface import RobotError
@@ -118,7 +119,17 @@ def test_pinchbot_run_on_the_simulator_gives_exactly_the_evaluation_episode(tiny
     (ev,) = evaluate(tiny_policy, tmp_path / "eval", cfg, cache_dir=cache, progress=False)
     threads = torch.get_num_threads()
     try:
-        args = ["run", "--robot", "sim", "--policy", str(tiny_policy), "--goal", "9", "--height", str(HEIGHT)]
+        args = [
+            "run",
+            "--robot",
+            "sim",
+            "--policy",
+            str(tiny_policy),
+            "--goal",
+            "9",
+            "--height",
+            str(HEIGHT * 100),
+        ]
         args += ["--max-actions", "3", "--out", str(tmp_path / "run"), "--goal-cache", str(cache)]
         assert main(args) == 0
     finally:
@@ -182,12 +193,14 @@ def test_an_interrupted_run_stops_opens_and_resumes_from_the_last_executed_pinch
     policy = NextPinch(demo.actions[:PINCHES])
     cfg = RolloutConfig(projection=ProjectionConfig(enabled=False))
     with pytest.raises(type(fault)):
-        run_on_robot(robot, SimOracleSource(), policy, spec, tmp_path, cfg)
+        run_on_robot(robot, SimOracleSource(), policy, spec, tmp_path, eval_dir, cfg)
     assert robot.n_stops == 1 and robot.state().gap_m == 0.04 and robot.world.n_pinches == 2
     partial = json.loads((tmp_path / "episodes" / "ep.partial.json").read_text())
     assert partial["complete"] is False and partial["n_actions"] == 2
     assert partial["interrupted"][0]["phase"] == "approach" and partial["interrupted"][0]["step"] == 2
-    rec = run_on_robot(robot, SimOracleSource(), policy, spec, tmp_path, cfg)  # the same command again
+    rec = run_on_robot(
+        robot, SimOracleSource(), policy, spec, tmp_path, eval_dir, cfg
+    )  # the same command again
     assert rec["complete"] and rec["resumed_at"] == [2] and rec["n_actions"] == PINCHES
     np.testing.assert_allclose(
         np.array([s["action"] for s in rec["steps"]])[:, :7], demo.actions[:PINCHES], atol=1e-6
@@ -207,7 +220,7 @@ def test_the_keyboard_prompt_records_typed_pinches_and_undo_restores_the_clay(
     typed = ["n", "x", "n", "0.6 0.0", first, "n", first, "u", "n", second, "e", "a"]
     monkeypatch.setattr(sys, "stdin", io.StringIO("\n".join(typed) + "\n"))
     out = tmp_path / "typed.zarr"
-    assert main(["record", "--robot", "sim", "--out", str(out), "--height", str(HEIGHT)]) == 0
+    assert main(["record", "--robot", "sim", "--out", str(out), "--height", str(HEIGHT * 100)]) == 0
     ep = EpisodeStore(out).episode(0)
     np.testing.assert_array_equal(ep.actions, demos[0].actions[:2])
     np.testing.assert_array_equal(ep.clouds, demos[0].clouds[:3])  # as if the stray pinch never happened

@@ -8,6 +8,7 @@ import pytest
 
 from pinchbot.control.projection import ProjectionConfig
 from pinchbot.control.rollout import ReplayPolicy, RolloutConfig
+from pinchbot.eval import eval_dir
 from pinchbot.frames import STAGE_TOP_Z_M, tool_rotation
 from pinchbot.robot.config import load_robot_config
 from pinchbot.robot.env import RealPinchEnv
@@ -126,7 +127,7 @@ def test_a_refusal_is_in_the_episode_record(tmp_path):
     robot = _robot()
     policy = ReplayPolicy([GOOD, _with(z=STAGE_TOP_Z_M + 0.005), GOOD, _with(gamma=1.0)])
     cfg = RolloutConfig(projection=ProjectionConfig(enabled=False))
-    rec = run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, cfg)
+    rec = run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, eval_dir, cfg)
     assert rec["n_actions"] == 1 == robot.world.n_pinches and rec["stop_reason"] == "refused"
     assert rec["refused"] == [{"step": 1, "reasons": rec["pinches"][1]["safety"]["refused"]}]
     assert "too low" in rec["refused"][0]["reasons"][0]
@@ -141,7 +142,7 @@ def test_a_nan_from_the_policy_is_refused_and_recorded_before_anything_moves(tmp
     policy = ReplayPolicy([GOOD, _with(x=np.nan), GOOD])
     cfg = RolloutConfig(projection=ProjectionConfig(enabled=False))
     with pytest.raises(ValueError, match="non-finite"):
-        run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, cfg)
+        run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, eval_dir, cfg)
     assert robot.world.n_pinches == 1
     partial = json.loads((tmp_path / "episodes" / "ep.partial.json").read_text())
     assert partial["complete"] is False and partial["n_actions"] == 1

@@ -29,7 +29,14 @@ def register(sub) -> None:
     r.add_argument("--dry-run", action="store_true", help="plan, check, print and record; move nothing")
     r.add_argument("--config", default=None, help="robot preset or YAML (default robot-<ROBOT>)")
     r.add_argument("--run", type=int, default=0, help="evaluation run index for a diameter goal (default 0)")
-    r.add_argument("--height", type=float, default=0.06, help="cylinder height in m (default 0.06)")
+    r.add_argument(
+        "--height-cm",
+        "--height",
+        dest="height_cm",
+        type=float,
+        default=6.0,
+        help="cylinder height in cm (as for collect and eval; default 6)",
+    )
     r.add_argument("--seed", type=int, default=0, help="env / policy seed for a goal file (default 0)")
     r.add_argument("--max-actions", type=int, default=100, help="action cap (default 100)")
     r.add_argument("--gamma-threshold", type=float, default=0.95, help="stop when gamma exceeds this")
@@ -56,7 +63,14 @@ def register(sub) -> None:
     d.add_argument("--robot", required=True, choices=("franka", "sim"))
     d.add_argument("--out", required=True, help="episode store, e.g. demos.zarr")
     d.add_argument("--rig", default=None, help="rig file (cameras); required with --robot franka")
-    d.add_argument("--height", type=float, default=0.06, help="cylinder height in m (default 0.06)")
+    d.add_argument(
+        "--height-cm",
+        "--height",
+        dest="height_cm",
+        type=float,
+        default=6.0,
+        help="cylinder height in cm (default 6)",
+    )
     d.add_argument("--config", default=None, help="robot preset or YAML (default robot-<ROBOT>)")
     d.add_argument("--hand", default="keyboard", choices=("keyboard", "scripted"), help="who answers (sim)")
     d.add_argument("--episodes", type=int, default=1, help="scripted hand: episodes to record (default 1)")
@@ -105,11 +119,17 @@ def _build_robot(kind, config, overrides, rig, dry_run):
     return robot, source
 
 
+def _height_m(args) -> float:
+    if args.height_cm < 1.0:
+        raise ValueError(f"--height {args.height_cm}: heights are in cm (5-8); this looks like metres")
+    return round(args.height_cm / 100.0, 6)
+
+
 def _episode_spec(args, policy):
     """EpisodeSpec for ``--goal`` and the sub-goal schedule the policy needs (or None)."""
     from pinchbot.control.subgoals import SubgoalSchedule
     from pinchbot.eval.goals import goal_episode, goal_specs
-    from pinchbot.eval.runner import policy_subgoal_spec
+    from pinchbot.eval.sources import policy_subgoal_spec
     from pinchbot.robot.run import EpisodeSpec
     from pinchbot.utils.io import load_cloud
 
@@ -123,8 +143,8 @@ def _episode_spec(args, policy):
         if sub:
             raise ValueError("a sub-goal policy needs a goal demonstration: give --goal as a diameter in cm")
         name = f"{Path(args.goal).stem}_seed{args.seed}"
-        return EpisodeSpec(name, goal, args.height, args.seed, args.seed), None
-    spec = goal_specs((diameter,), args.run + 1, (args.height,))[args.run]
+        return EpisodeSpec(name, goal, _height_m(args), args.seed, args.seed), None
+    spec = goal_specs((diameter,), args.run + 1, (_height_m(args),))[args.run]
     ep = goal_episode(spec, args.goal_cache or Path(args.out) / "goals")
     es = EpisodeSpec(
         spec.name,
@@ -166,14 +186,14 @@ def _robot_errors(fn):
 def _run(args) -> int:
     import torch
 
-    import pinchbot
     from pinchbot.control.projection import ProjectionConfig
     from pinchbot.control.rollout import RolloutConfig
+    from pinchbot.eval import eval_dir
     from pinchbot.eval.runner import EVAL_TORCH_THREADS
+    from pinchbot.eval.sources import PolicySource
     from pinchbot.robot.run import run_on_robot
 
-    if not Path(args.policy).is_dir():
-        raise FileNotFoundError(f"--policy {args.policy}: no such training run directory")
+    source_of_actions = PolicySource(args.policy)  # the evaluation's loader: same policy, same name
     proj = ProjectionConfig(enabled=not args.no_projection)
     if args.margin_mm is not None:
         proj.margin_m = args.margin_mm / 1000.0
@@ -182,7 +202,7 @@ def _run(args) -> int:
     robot, source = build_robot(args.robot, args.config, args.overrides, args.rig, args.dry_run)
     # As `pinchbot eval`: one torch thread, so the actions are the evaluation's bit for bit.
     torch.set_num_threads(EVAL_TORCH_THREADS)
-    policy = pinchbot.load_policy(args.policy, device=args.device, seed=0)
+    policy = source_of_actions.load(args.device)
     spec, subgoals = _episode_spec(args, policy)
     rec = run_on_robot(
         robot,
@@ -190,9 +210,10 @@ def _run(args) -> int:
         policy,
         spec,
         args.out,
+        eval_dir,
         cfg,
         subgoals,
-        policy_name=str(Path(args.policy).resolve()),
+        policy_name=source_of_actions.name,
         dry_run=args.dry_run,
     )
     if args.dry_run:
@@ -225,10 +246,10 @@ def _record(args) -> int:
     robot, source = build_robot(args.robot, args.config, args.overrides, args.rig)
     if args.hand == "scripted":
         prompter = ScriptedHand(
-            robot, args.height, args.diameter / 100.0, args.seed, args.episodes, args.max_pinches
+            robot, _height_m(args), args.diameter / 100.0, args.seed, args.episodes, args.max_pinches
         )
     else:  # on the simulator the keyboard also says where the "hand" puts the fingers
         prompter = KeyboardHand(robot) if args.robot == "sim" else KeyboardPrompter()
-    path = record_demonstrations(robot, source, args.out, prompter, args.height, args.seed)
+    path = record_demonstrations(robot, source, args.out, prompter, _height_m(args), args.seed)
     print(f"store: {path}" if path else "no episode ended; nothing written to the store")
     return 0

@@ -29,7 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from pinchbot.data.episode import Episode
-from pinchbot.data.store import EpisodeStoreWriter
+from pinchbot.data.store_writer import EpisodeStoreWriter
 from pinchbot.metrics import bowl_diameter_mm
 from pinchbot.robot.interface import Robot, RobotError
 from pinchbot.robot.journal import StepJournal

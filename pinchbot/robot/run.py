@@ -3,7 +3,8 @@
 :func:`run_on_robot` drives :class:`~pinchbot.robot.env.RealPinchEnv` with the one rollout loop
 (:func:`pinchbot.control.rollout.rollout`, projection included) and writes, like ``pinchbot eval``,
 ``OUT/episodes/<name>.json`` (metrics, raw and executed actions, per-step CD / diameter, seeds; the
-same keys) and ``OUT/episodes/<name>.npz`` (observed clouds and the goal), plus what only a robot
+same keys) and ``OUT/episodes/<name>.npz`` (observed clouds and the goal), through the evaluation
+folder's own layout module (passed in: ``pinchbot.eval.eval_dir``), plus what only a robot
 has: per pinch the safety decision, the commanded waypoints and timings (``pinches``), refusals and
 interruptions. While it runs, ``OUT/robot/<name>/`` journals every step (cloud, camera frames); after
 Ctrl-C or a robot error ``OUT/episodes/<name>.partial.json`` holds the record up to the last
@@ -14,7 +15,6 @@ start and sub-goal index continue from the executed count). A finished episode i
 
 from __future__ import annotations
 
-import io
 import json
 import time
 from dataclasses import asdict, dataclass, replace
@@ -27,7 +27,7 @@ from pinchbot.metrics import compare_clouds
 from pinchbot.robot.env import RealPinchEnv
 from pinchbot.robot.interface import Robot, RobotError
 from pinchbot.robot.journal import StepJournal
-from pinchbot.utils.io import atomic_write_bytes, atomic_write_json
+from pinchbot.utils.io import atomic_write_json
 
 
 @dataclass
@@ -78,9 +78,9 @@ class _OffsetSubgoals:
         return self.schedule.at(n + self.offset)
 
 
-def episode_paths(out_dir, name: str) -> tuple[Path, Path, Path]:
-    ep = Path(out_dir) / "episodes"
-    return ep / f"{name}.json", ep / f"{name}.npz", ep / f"{name}.partial.json"
+def partial_path(layout, out_dir, name: str) -> Path:
+    """Where the record of an interrupted episode (up to its last executed pinch) is kept."""
+    return layout.episode_paths(out_dir, name)[0].with_suffix(".partial.json")
 
 
 def run_on_robot(
@@ -89,20 +89,25 @@ def run_on_robot(
     policy,
     spec: EpisodeSpec,
     out_dir,
+    layout,
     cfg: RolloutConfig | None = None,
     subgoals=None,
     policy_name: str = "",
     save_clouds: bool = True,
     dry_run: bool = False,
 ) -> dict:
-    """Run (or resume, or return the finished) episode ``spec``; returns its record."""
+    """Run (or resume, or return the finished) episode ``spec``; returns its record.
+
+    ``layout``: the evaluation folder's layout (``pinchbot.eval.eval_dir``: ``episode_paths``,
+    ``read_record``, ``write_episode``), so these records are read and written as evaluation records.
+    """
     cfg = cfg or RolloutConfig()
     t_start = time.perf_counter()
-    json_path, npz_path, partial_path = episode_paths(out_dir, spec.name)
-    if json_path.exists():
-        rec = json.loads(json_path.read_text())
-        if rec.get("complete"):
-            return rec
+    json_path, _ = layout.episode_paths(out_dir, spec.name)
+    partial = partial_path(layout, out_dir, spec.name)
+    finished_record = layout.read_record(json_path)
+    if finished_record is not None:
+        return finished_record
     journal = StepJournal(Path(out_dir) / "robot" / spec.name)
     meta = {
         "policy": policy_name,
@@ -149,25 +154,21 @@ def run_on_robot(
                 env, _NotingPolicy(policy, env), run_cfg, spec.env_seed, options, sub, spec.policy_seed
             )
     except (KeyboardInterrupt, RobotError, ValueError):
-        atomic_write_json(partial_path, _journal_record(journal, spec, cfg, policy_name, robot, dry_run))
+        atomic_write_json(partial, _journal_record(journal, spec, cfg, policy_name, robot, dry_run))
         raise
     record = _record(journal, n_before, result, spec, cfg, policy_name, robot, dry_run)
     record["wall_time_s"] = time.perf_counter() - t_start
-    clouds = _clouds(journal, result)
-    if save_clouds:
-        buf = io.BytesIO()
-        np.savez_compressed(buf, clouds=clouds, goal=np.asarray(spec.goal, np.float32))
-        atomic_write_bytes(npz_path, buf.getvalue())
-    record["clouds_file"] = npz_path.name if save_clouds else None
-    atomic_write_json(json_path, record)
-    partial_path.unlink(missing_ok=True)
+    goal = np.asarray(spec.goal, np.float32)
+    record = layout.write_episode(
+        out_dir, spec.name, record, _clouds(journal, result) if save_clouds else None, goal
+    )
+    partial.unlink(missing_ok=True)
     return record
 
 
 def _head(spec: EpisodeSpec, cfg: RolloutConfig, policy_name: str) -> dict:
     """The evaluation record's leading fields, in its order."""
     return {
-        "complete": True,
         "policy": policy_name,
         "goal_cm": spec.goal_cm,
         "run": spec.run,
@@ -276,7 +277,7 @@ def _journal_record(journal, spec, cfg, policy_name, robot, dry_run) -> dict:
     done = [e for e in entries if e["status"] == "executed"]
     rec = _head(spec, cfg, policy_name)
     rec.update(
-        complete=False,
+        complete=False,  # read_record() never takes it for a finished episode
         n_actions=len(done),
         stop_reason="interrupted",
         steps=[_journal_step(e, i) for i, e in enumerate(done)],
