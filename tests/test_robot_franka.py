@@ -69,8 +69,9 @@ def test_the_close_is_a_force_limited_grasp_and_the_release_a_move(plan):
     assert release.method == "move" and release.kwargs == {"width": 0.04, "speed": pytest.approx(0.05)}
     # the keyword names are those of franky's own Gripper methods
     for c in (cmd, release):
-        signature = getattr(franky.Gripper, c.method).__doc__.splitlines()[0]
-        assert all(f"{name}:" in signature for name in c.kwargs), signature
+        for method in (c.method, f"{c.method}_async"):  # the backend sends the asynchronous one
+            signature = getattr(franky.Gripper, method).__doc__.splitlines()[0]
+            assert all(f"{name}:" in signature for name in c.kwargs), signature
 
 
 def test_franky_is_named_when_missing(monkeypatch):

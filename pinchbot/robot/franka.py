@@ -15,6 +15,7 @@ arm is in the hardware checklist of docs/deployment.md. NOTHING HERE HAS BEEN RU
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ from pinchbot.robot.primitive import ARM, GRIPPER, Pose, Waypoint
 # dynamics factor when no robot is connected (FrankaRobot reads the robot's own values).
 PANDA_TRANSLATION_VELOCITY_M_S = 1.7
 PANDA_ROTATION_VELOCITY_RAD_S = 2.5
+POLL_S = 0.05  # how often a running command is polled (Ctrl-C latency) [s]
 
 
 def import_franky():
@@ -149,12 +151,18 @@ class FrankaRobot(Robot):
         for i, w in enumerate(waypoints):
             if on_segment is not None:
                 on_segment(i, w)
+            # Asynchronous commands polled every POLL_S: a blocking call into libfranka would hold
+            # Ctrl-C until the move ended; this way the caller's stop() comes within POLL_S.
             try:
                 if w.kind == ARM:
-                    self._robot.move(arm_motion(w, self.config, *_limit_values(limits)))
+                    self._robot.move(arm_motion(w, self.config, *_limit_values(limits)), asynchronous=True)
+                    while not self._robot.join_motion(POLL_S):
+                        pass
                 elif w.kind == GRIPPER:
                     cmd = gripper_command(w, self.config, gap)
-                    getattr(self._gripper, cmd.method)(**cmd.kwargs)
+                    future = getattr(self._gripper, f"{cmd.method}_async")(**cmd.kwargs)
+                    while not future.wait(POLL_S):
+                        pass
                     gap = w.gap_m
                 else:
                     time.sleep(w.duration_s)
@@ -162,15 +170,18 @@ class FrankaRobot(Robot):
                 raise RobotError(f"{w.phase}: {type(e).__name__}: {e}") from e
 
     def stop(self) -> None:
-        for call in (self._robot.stop, self._robot.recover_from_errors):
+        p = self.config.primitive
+        steps = (
+            ("stop the arm", self._robot.stop),
+            ("stop the gripper", self._gripper.stop),
+            ("recover from errors", self._robot.recover_from_errors),
+            ("open the gripper", lambda: self._gripper.move(p.open_m, p.open_speed_m_s)),
+        )
+        for what, call in steps:  # every step is tried, whatever failed before it
             try:
                 call()
-            except Exception:
-                pass
-        try:
-            self._gripper.move(self.config.primitive.open_m, self.config.primitive.open_speed_m_s)
-        except Exception:
-            pass
+            except Exception as e:  # franky raises several types; a stop must not raise
+                warnings.warn(f"Franka stop: could not {what}: {e}", RuntimeWarning, stacklevel=2)
 
     def set_hand_guiding(self, enabled: bool) -> None:
         # Unlock all six Cartesian directions (and the elbow) while the guiding buttons are held.
