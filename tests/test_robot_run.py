@@ -255,3 +255,15 @@ def test_a_dry_run_prints_and_records_the_pose_sequence_and_moves_nothing(tiny_p
             assert f"{w['phase']:9s} {w['kind']:7s}" in printed
     with np.load(tmp_path / "dry" / "episodes" / "goal090mm_run0.npz") as z:
         assert all(np.array_equal(c, z["clouds"][0]) for c in z["clouds"])  # the clay never changed
+
+
+def test_recording_never_writes_over_a_store_it_did_not_record(tmp_path, capsys):
+    from pinchbot.data.store_writer import write_episodes
+    from pinchbot.data.synthetic import synthetic_episode
+
+    out = write_episodes(tmp_path / "collected.zarr", [synthetic_episode(n_actions=3, seed=0)])
+    before = EpisodeStore(out).episodes()[0]
+    args = ["record", "--robot", "sim", "--hand", "scripted", "--max-pinches", "1", "--out", str(out)]
+    assert main(args) == 2
+    assert "not a `pinchbot record` session" in capsys.readouterr().err
+    np.testing.assert_array_equal(EpisodeStore(out).episodes()[0].clouds, before.clouds)

@@ -114,6 +114,7 @@ def test_a_refused_step_moves_nothing_and_ends_the_episode():
     assert truncated and not terminated and "too low" in info["refused"][0]
     assert robot.world.n_pinches == 0 and np.array_equal(robot.world.occ, occ) and robot.state() == pose
     np.testing.assert_array_equal(obs2["point_cloud"], obs["point_cloud"])
+    assert env.observation_space.contains(obs2)  # PinchPot-v0's spaces
     np.testing.assert_array_equal(obs2["agent_pos"], obs["agent_pos"])
 
 

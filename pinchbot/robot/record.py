@@ -178,6 +178,12 @@ def record_demonstrations(
     """Record episodes until the person aborts; returns the store (None if no episode ended)."""
     cfg = robot.config
     tag = "sim" if robot.name.startswith("sim") else "real"
+    if Path(out).exists() and not journal_root(out).is_dir():
+        # The store is rewritten from the journal after every episode: never over someone else's store.
+        raise FileExistsError(
+            f"{out} exists but is not a `pinchbot record` session (no {journal_root(out).name} beside it); "
+            "choose another --out"
+        )
     try:
         while True:
             dirs = _episode_dirs(out)
