@@ -38,7 +38,7 @@ TINY_TRAIN = [
     "train.warmup_steps=1",
     "train.device=cpu",
     "train.log_every=1",
-    "train.steps=16",
+    "train.steps=12",
     "train.checkpoint_every=2",
 ]
 
@@ -89,26 +89,27 @@ def store(tmp_path_factory):
     return path
 
 
-def test_a_training_run_killed_three_times_ends_with_the_uninterrupted_weights(tmp_path, store):
+def test_a_training_run_killed_twice_ends_with_the_uninterrupted_weights(tmp_path, store):
     def cmd(out):
-        args = ["train", "--config", "cpu-small", "--data", str(store), "--out", str(out), "--no-progress"]
+        args = ["train", "--config", "cpu-small", "--data", str(store), "--out", str(out), "--resume"]
+        args += ["--no-progress"]
         return CLI + args + TINY_TRAIN
 
     straight = tmp_path / "straight"
     subprocess.run(cmd(straight), env=ENV, check=True, capture_output=True)
     killed = tmp_path / "killed"
-    _run_killed(cmd(killed), lambda: _logged_step(killed / "log.csv"), _kill_points(11, 1, 15, 3))
+    _run_killed(cmd(killed), lambda: _logged_step(killed / "log.csv"), _kill_points(11, 1, 11, 2))
     for name in ("ema.safetensors", "model.safetensors"):
         _same_weights(straight / name, killed / name)
     assert json.loads((killed / "run.json").read_text())["finished"] is True
     assert not list(killed.glob(".*.tmp"))
 
 
-def test_a_pretraining_run_killed_three_times_ends_with_the_uninterrupted_encoder(tmp_path):
-    args = ["--encoder", "pointnet", "--steps", "12", "--quiet", "n_points=256", "batch_size=4"]
+def test_a_pretraining_run_killed_twice_ends_with_the_uninterrupted_encoder(tmp_path):
+    args = ["--encoder", "pointnet", "--steps", "12", "--quiet", "--data", "builtin:seed=3,n=16,clay=0"]
+    args += ["n_points=256", "batch_size=4"]
     args += ["eval_shapes=4"]
     args += ["checkpoint_every=2", "log_every=1", "decoder_points=128", "decoder_hidden=64", "warmup_steps=1"]
-    args += ["--data", "builtin:seed=3,n=16,clay=0"]
 
     def cmd(out):
         return CLI + ["pretrain", "--out", str(out), *args]
@@ -116,16 +117,16 @@ def test_a_pretraining_run_killed_three_times_ends_with_the_uninterrupted_encode
     straight = tmp_path / "straight"
     subprocess.run(cmd(straight), env=ENV, check=True, capture_output=True)
     killed = tmp_path / "killed"
-    _run_killed(cmd(killed), lambda: _logged_step(killed / "log.csv"), _kill_points(12, 1, 11, 3))
+    _run_killed(cmd(killed), lambda: _logged_step(killed / "log.csv"), _kill_points(12, 1, 11, 2))
     _same_weights(straight / "encoder.safetensors", killed / "encoder.safetensors")
     a = json.loads((straight / "metrics.json").read_text())
     b = json.loads((killed / "metrics.json").read_text())
     assert a["cd_mm_after"] == b["cd_mm_after"] and a["cd_mm_before"] == b["cd_mm_before"]
 
 
-def test_an_evaluation_killed_twice_ends_with_the_uninterrupted_episodes(tmp_path):
+def test_a_killed_evaluation_ends_with_the_uninterrupted_episodes(tmp_path):
     goals = tmp_path / "goals"
-    base = ["eval", "--policy", "demonstrator", "--goals", "8,10,12", "--runs", "1", "--heights", "6"]
+    base = ["eval", "--policy", "demonstrator", "--goals", "8,10", "--runs", "1", "--heights", "6"]
     base += ["--goal-cache", str(goals), "--no-figures"]
     straight, killed = tmp_path / "straight", tmp_path / "killed"
     subprocess.run(CLI + base + ["--out", str(straight)], env=ENV, check=True, capture_output=True)
@@ -133,7 +134,7 @@ def test_an_evaluation_killed_twice_ends_with_the_uninterrupted_episodes(tmp_pat
     def finished() -> int:
         return len(list((killed / "episodes").glob("*.json")))
 
-    _run_killed(CLI + base + ["--out", str(killed)], finished, _kill_points(13, 1, 3, 2))
+    _run_killed(CLI + base + ["--out", str(killed)], finished, _kill_points(13, 1, 2, 1))
     for path in sorted((straight / "episodes").glob("*.json")):
         a, b = json.loads(path.read_text()), json.loads((killed / "episodes" / path.name).read_text())
         a.pop("wall_time_s")

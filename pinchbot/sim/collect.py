@@ -5,9 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from pinchbot.data.store_writer import EpisodeStoreWriter
 from pinchbot.sim.demonstrator import DIAMETER_RANGE_M, demonstrate
 from pinchbot.sim.world import HEIGHT_RANGE_M
+from pinchbot.utils.executor import Executor, LocalExecutor
 
 
 def plan_episodes(n: int, seed: int, diameters_m=None, heights_m=None) -> list[tuple[float, float, int]]:
@@ -36,20 +39,19 @@ def collect_demonstrations(
     workers: int = 1,
     overwrite: bool = False,
     progress: bool = True,
+    executor: Executor | None = None,
 ) -> Path:
     """Run ``n`` demonstrations into the zarr store ``out``, committing each finished episode.
 
     A killed collection leaves ``out`` readable up to its last finished episode
     (``EpisodeStore(out, partial=True)``); calling again with the same arguments resumes it and
     ends with the same store as an uninterrupted run. ``overwrite`` replaces only an episode store
-    (moved aside to ``.NAME.old`` until the new one is complete).
+    (moved aside to ``.NAME.old`` until the new one is complete). executor: where the demonstrations
+    run (``pinchbot.utils.executor``; default ``LocalExecutor(workers)``); the store is the same for
+    every executor and worker count.
     """
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    from tqdm import tqdm
-
-    from pinchbot.data.store_writer import EpisodeStoreWriter
-
     jobs = plan_episodes(n, seed, diameters_m, heights_m)
     for h, d, _ in jobs:
         if not (
@@ -65,17 +67,9 @@ def collect_demonstrations(
     jobs = jobs[writer.resumed :]
     bar = tqdm(total=n, initial=writer.resumed, desc="demonstrations", unit="ep", disable=not progress)
     try:
-        if workers > 1:
-            import multiprocessing as mp
-
-            with mp.get_context("fork").Pool(workers) as pool:
-                for ep in pool.imap(_run, jobs):
-                    writer.add(ep)
-                    bar.update()
-        else:
-            for job in jobs:
-                writer.add(_run(job))
-                bar.update()
+        for ep in (executor or LocalExecutor(workers)).map(_run, jobs):
+            writer.add(ep)
+            bar.update()
         return writer.finish()
     except BaseException:
         writer.abort()
