@@ -23,13 +23,14 @@ ACTIONS = [
 def substeps(monkeypatch):
     """Every finger sub-step the simulator executes: (rotation, TCP [m], gap [m], push directions)."""
     calls = []
-    original = ClayWorld._finger_substep
+    original = ClayWorld._motion  # one call per finger motion (approach, close) with all its sub-steps
 
-    def spy(self, rot, tcp, gap, dirs):
-        calls.append((np.array(rot), np.array(tcp), float(gap), np.array(dirs)))
-        return original(self, rot, tcp, gap, dirs)
+    def spy(self, rot, tcps, gaps, lo, hi, dirs, moved, lost):
+        for tcp, gap in zip(np.asarray(tcps), np.asarray(gaps)):
+            calls.append((np.array(rot), np.array(tcp), float(gap), np.array(dirs)))
+        return original(self, rot, tcps, gaps, lo, hi, dirs, moved, lost)
 
-    monkeypatch.setattr(ClayWorld, "_finger_substep", spy)
+    monkeypatch.setattr(ClayWorld, "_motion", spy)
     return calls
 
 

@@ -1,10 +1,16 @@
 """The pinch primitive: an action -> the robot's waypoint sequence (what a dry run prints).
 
+The reference's sequence is in docs/conventions.md [pinch]; here it is, segment by segment.
+
 From the observation pose (wrist camera over the bowl, tool straight down at
 ``observation_rz_deg``), one pinch of action ``[x, y, z, Rx, Ry, Rz, d]`` is:
 
 1. ``open``: gripper to ``open_m`` (4 cm);
-2. ``rotate``: wrist turns to Rz in steps of at most ``wrist_step_max_deg`` (the intermediate Rz);
+2. ``rotate``: wrist turns to Rz in steps of at most ``wrist_step_max_deg`` (100 deg), linear in Rz
+   inside the window: from Rz 0 every target below -100 deg gets an intermediate Rz (the reference's
+   rule; its intermediate value is not known here, the step midpoint is used), and so does every
+   target above 100 deg (a Cartesian orientation move takes the shortest rotation, which beyond 180
+   deg would turn the wrong way, through the wrist's gap);
 3. ``travel``: to the intermediate pose, ``approach_m`` (5.5 cm) back along the tool's approach axis,
    full orientation;
 4. ``approach``: along the approach axis to the pinch pose, gripper open;
