@@ -8,6 +8,7 @@ import pytest
 
 from pinchbot.control.projection import ProjectionConfig
 from pinchbot.control.rollout import ReplayPolicy, RolloutConfig
+from pinchbot.eval import eval_dir
 from pinchbot.frames import STAGE_TOP_Z_M, tool_rotation
 from pinchbot.robot.config import load_robot_config
 from pinchbot.robot.env import RealPinchEnv
@@ -113,6 +114,7 @@ def test_a_refused_step_moves_nothing_and_ends_the_episode():
     assert truncated and not terminated and "too low" in info["refused"][0]
     assert robot.world.n_pinches == 0 and np.array_equal(robot.world.occ, occ) and robot.state() == pose
     np.testing.assert_array_equal(obs2["point_cloud"], obs["point_cloud"])
+    assert env.observation_space.contains(obs2)  # PinchPot-v0's spaces
     np.testing.assert_array_equal(obs2["agent_pos"], obs["agent_pos"])
 
 
@@ -126,7 +128,7 @@ def test_a_refusal_is_in_the_episode_record(tmp_path):
     robot = _robot()
     policy = ReplayPolicy([GOOD, _with(z=STAGE_TOP_Z_M + 0.005), GOOD, _with(gamma=1.0)])
     cfg = RolloutConfig(projection=ProjectionConfig(enabled=False))
-    rec = run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, cfg)
+    rec = run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, eval_dir, cfg)
     assert rec["n_actions"] == 1 == robot.world.n_pinches and rec["stop_reason"] == "refused"
     assert rec["refused"] == [{"step": 1, "reasons": rec["pinches"][1]["safety"]["refused"]}]
     assert "too low" in rec["refused"][0]["reasons"][0]
@@ -141,7 +143,7 @@ def test_a_nan_from_the_policy_is_refused_and_recorded_before_anything_moves(tmp
     policy = ReplayPolicy([GOOD, _with(x=np.nan), GOOD])
     cfg = RolloutConfig(projection=ProjectionConfig(enabled=False))
     with pytest.raises(ValueError, match="non-finite"):
-        run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, cfg)
+        run_on_robot(robot, SimOracleSource(), policy, _spec(), tmp_path, eval_dir, cfg)
     assert robot.world.n_pinches == 1
     partial = json.loads((tmp_path / "episodes" / "ep.partial.json").read_text())
     assert partial["complete"] is False and partial["n_actions"] == 1
