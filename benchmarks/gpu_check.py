@@ -94,8 +94,11 @@ def train(args, data: Path, out: Path, precision: str) -> dict:
     elapsed = {int(r[0]): float(r[3]) for r in rows}
     losses = [float(r[1]) for r in rows]
     timed = elapsed[total] - elapsed.get(args.warmup_steps, 0.0) if args.warmup_steps else elapsed[total]
+    from accelerate.state import AcceleratorState
+
     result = {
         "precision": precision,
+        "accelerate_mixed_precision": str(AcceleratorState().mixed_precision),  # what training really used
         "steps_timed": args.steps,
         "steps_per_s": args.steps / timed if timed > 0 else None,
         "wall_s": wall,
@@ -107,6 +110,16 @@ def train(args, data: Path, out: Path, precision: str) -> dict:
         result["peak_gpu_mem_gib"] = torch.cuda.max_memory_allocated() / 2**30
     os.environ.pop("ACCELERATE_MIXED_PRECISION", None)
     return result
+
+
+def _set_inference(policy, scheduler: str, steps: int) -> None:
+    """Sample ``policy`` with ``scheduler`` ("ddpm" | "ddim") and ``steps`` denoising steps."""
+    from dataclasses import replace
+
+    from pinchbot.policy.modeling import make_inference_scheduler
+
+    cfg = replace(policy.cfg, inference_scheduler=scheduler, num_inference_steps=steps)
+    policy.scheduler = make_inference_scheduler(cfg)
 
 
 def latency(args, run: Path) -> dict:
@@ -121,7 +134,7 @@ def latency(args, run: Path) -> dict:
     obs = {"point_cloud": cloud, "agent_pos": HOME_ACTION, "goal": cloud}
     out = {}
     for name, scheduler, steps in (("ddpm100", "ddpm", 100), ("ddim10", "ddim", 10)):
-        policy.set_inference(scheduler, steps)
+        _set_inference(policy, scheduler, steps)
         policy.predict_chunk(obs)  # warm-up (kernels, allocator)
         times = []
         for _ in range(args.latency_reps):
@@ -143,7 +156,7 @@ def episode(args, run: Path, out: Path) -> dict:
         import pinchbot
 
         policy = pinchbot.load_policy(run, device=args.device, seed=0)
-        policy.set_inference("ddim", 10)
+        _set_inference(policy, "ddim", 10)
         return policy
 
     cfg = EvalConfig(
