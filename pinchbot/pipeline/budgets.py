@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pinchbot.config import read_yaml_source
+
 ENCODER_LABELS = {"pointbert": "PointBERT", "pointnet": "DP3 PointNet"}
 ENCODERS = ("pointbert", "pointnet")
 
@@ -24,6 +26,7 @@ class Budget:
     runs / goals_cm: evaluation episodes per goal and the goals (paper: 3 x 8, 10, 12 cm).
     max_actions: the loop's cap. workers: evaluation processes. device: training device.
     tsne_rotation_step_deg / tsne_max_points: augmentation step of the T-SNE clouds and a subsample cap.
+    note: a caveat printed in the caption of every table of this budget.
     """
 
     name: str
@@ -40,7 +43,17 @@ class Budget:
     device: str = "cpu"
     tsne_rotation_step_deg: float = 30.0
     tsne_max_points: int = 1500
+    note: str = ""  # said in the caption of every table this budget writes
 
+
+def _pretrain_preset(name: str = "pretrain-cpu-small") -> tuple:
+    """The pre-training preset's fields (but the encoder and steps, which the budget sets)."""
+    return tuple((k, v) for k, v in read_yaml_source(name).items() if k not in ("encoder", "steps"))
+
+
+# Episodes per table cell: 9 runs per goal, run r starting from the r % 3-th of the evaluation's
+# three cylinder heights (5.5 / 6.5 / 7.5 cm): the paper's 3 runs x 3 initial heights.
+CELL_RUNS = 9
 
 BUDGETS = {
     "tiny": Budget(
@@ -72,8 +85,24 @@ BUDGETS = {
         ),
         pretrain_steps=100,
         pretrain_overrides=(("eval_shapes", 16), ("batch_size", 16)),
-        runs=2,
+        runs=CELL_RUNS,
         max_actions=30,
+        workers=2,
+        note="a pipeline check (40 training steps per policy, far from converged): its comparisons do "
+        "not test the method; use --budget cpu",
+    ),
+    # Every policy of Tables I-III trained like the demo's (6000 cpu-small steps, where the PointNet's
+    # loss has flattened; measured: 11.5 steps/s PointNet, 7.6 PointBERT-small on 2 idle cores), 9
+    # episodes per cell. Planned: ~2 h 40 min for Tables I-III on 2 cores (not yet run end to end).
+    "cpu": Budget(
+        "cpu",
+        n_demos=20,
+        train_preset="cpu-small",
+        train_overrides=("train.steps=6000", "train.batch_size=16", "train.checkpoint_every=500"),
+        pretrain_steps=300,
+        pretrain_overrides=_pretrain_preset(),
+        runs=CELL_RUNS,
+        max_actions=60,
         workers=2,
     ),
     "paper": Budget(
@@ -82,7 +111,7 @@ BUDGETS = {
         train_preset="paper",
         encoder_preset="paper",
         pretrain_steps=20000,
-        runs=3,
+        runs=CELL_RUNS,
         max_actions=100,
         workers=8,
         device="cuda",

@@ -37,8 +37,9 @@ def register(sub) -> None:
     x.add_argument(
         "--budget",
         default="small",
-        choices=("small", "paper", "tiny"),
-        help="small (CPU, default), paper (GPU), tiny (smoke test)",
+        choices=("small", "cpu", "paper", "tiny"),
+        help="small (a <= 45 min pipeline check on a CPU, default), cpu (every policy trained like the demo, "
+        "9 episodes per cell; ~3 h on 2 cores), paper (GPU), tiny (smoke test)",
     )
     x.add_argument("--workers", type=int, default=None, help="evaluation workers (default: the budget's)")
     x.add_argument("--device", default=None, help="training device (default: the budget's)")

@@ -21,35 +21,19 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from pinchbot.config import read_yaml_source
-from pinchbot.pipeline.budgets import BUDGETS, Budget, Variant
+from pinchbot.pipeline.budgets import BUDGETS, Variant
 from pinchbot.pipeline.demo_report import write_report
 from pinchbot.pipeline.experiments import Experiment
 
 DEMO_GOALS_CM = (8.0, 10.0, 12.0)
 
 
-def _pretrain_preset(name: str = "pretrain-cpu-small") -> tuple:
-    """The pre-training preset's fields (but the encoder and steps, which the budget sets)."""
-    return tuple((k, v) for k, v in read_yaml_source(name).items() if k not in ("encoder", "steps"))
-
-
 def demo_budget(quick: bool):
     """The demo's sizes; ``--quick`` is the experiments' ``tiny`` smoke budget."""
     if quick:
         return replace(BUDGETS["tiny"], name="demo-quick")
-    return Budget(
-        "demo",
-        n_demos=20,
-        train_preset="cpu-small",
-        train_overrides=("train.steps=6000", "train.batch_size=16", "train.checkpoint_every=500"),
-        pretrain_steps=300,
-        pretrain_overrides=_pretrain_preset(),
-        runs=3,  # the paper's protocol: 3 episodes per goal (heights 5.5, 6.5, 7.5 cm)
-        goals_cm=DEMO_GOALS_CM,
-        max_actions=60,
-        workers=2,
-    )
+    # The cpu budget's recipe, 3 episodes per goal (heights 5.5, 6.5, 7.5 cm).
+    return replace(BUDGETS["cpu"], name="demo", runs=3, goals_cm=DEMO_GOALS_CM)
 
 
 class _Clock:

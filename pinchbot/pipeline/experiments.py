@@ -158,12 +158,13 @@ def run_experiment(
     tables = exp.out / "tables"
     if name == "table1":
         rows = exp.table1_rows() + [exp.demonstrator_row()]
-        paths = list(results_table(rows, b.goals_cm).write(tables))
+        paths = list(_with_budget(results_table(rows, b.goals_cm), b).write(tables))
     elif name == "table2":
-        paths = list(actions_table(exp.table1_rows() + [exp.demonstrator_row()]).write(tables))
+        table = actions_table(exp.table1_rows() + [exp.demonstrator_row()])
+        paths = list(_with_budget(table, b).write(tables))
     elif name == "table3":
         rows = exp.table3_rows() + [exp.demonstrator_row((10.0,))]
-        paths = list(ablation_table(rows, 10.0).write(tables))
+        paths = list(_with_budget(ablation_table(rows, 10.0), b).write(tables))
     elif name == "fig-shapes":
         paths = shapes_figures(exp)
     elif name == "fig-tsne":
@@ -177,6 +178,12 @@ def run_experiment(
             print(Path(p).read_text())
     _record(exp, name, time.time() - t0, paths)
     return paths
+
+
+def _with_budget(table, budget: Budget):
+    """The table with its budget (and the budget's caveat) in the caption."""
+    note = f"budget {budget.name}" + (f": {budget.note}" if budget.note else "")
+    return replace(table, caption=f"{table.caption} ({note})")
 
 
 def _record(exp: Experiment, name: str, seconds: float, paths: list) -> None:
