@@ -23,8 +23,12 @@ augmentation relies on (a demonstration's rotated actions reproduce its rotated 
 CD; ``tests/test_data_augmentation_sim.py``, ``benchmarks/bench_sim.py --rotation``).
 
 Volume is conserved exactly (up to float rounding) except where a wall tears (see
-``pinchbot.sim.world``). Everything works in a window around the gripper, so a pinch costs a few
-milliseconds.
+``pinchbot.sim.world``). Everything works in a window around the gripper. Speed (about 25 ms of CPU
+per pinch; ``benchmarks/bench_sim.py``): one compiled call runs a whole finger motion
+(``pinch_motion``); coverage is computed only on the stretch of each grid column that a finger can
+touch (``cover_cells``), and later steps visit only the covered cells; the hot loops call no helper
+that takes arrays (numba passed those with reference counting, about 50 ns a call, some 20 times an
+inline check: the push and flow spent most of their time there).
 """
 
 from __future__ import annotations
