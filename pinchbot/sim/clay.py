@@ -66,15 +66,16 @@ def _finger_sdf(qx, qy, qz, gap, geom):
 
 
 @njit(cache=True)
-def _k_range(a, b, q_lo, q_hi, k0, k1):
-    """The cells k in [k0, k1) of a grid column along which the tool coordinate ``a + k b`` [m] can
-    lie in (q_lo, q_hi): a superset (widened to whole cells), empty as (k0, k0)."""
-    if abs(b) < 1e-12:
+def _k_range(a, b, inv_b, q_lo, q_hi, k0, k1):
+    """The cells k in [k0, k1) of a grid column whose tool coordinate ``a + k b`` [m] lies in
+    (q_lo, q_hi), empty as (k0, k0). (q_lo, q_hi) carries a tolerance far above the rounding of
+    ``a + k b`` (and of ``inv_b`` = 1 / b), so no cell in the open interval is missed."""
+    if abs(b) < 1e-12:  # (nearly) constant along the column: within a tolerance
         return (k0, k1) if q_lo < a < q_hi else (k0, k0)
-    t1, t2 = (q_lo - a) / b, (q_hi - a) / b
+    t1, t2 = (q_lo - a) * inv_b, (q_hi - a) * inv_b
     if t1 > t2:
         t1, t2 = t2, t1
-    lo, hi = max(k0, int(np.floor(t1))), min(k1, int(np.ceil(t2)) + 1)
+    lo, hi = max(k0, int(np.floor(t1)) + 1), min(k1, int(np.ceil(t2)))
     return (lo, hi) if lo < hi else (k0, k0)
 
 
@@ -85,18 +86,23 @@ def cover_cells(cov, owner, lo, hi, origin, h, rot, tcp, gap, geom, cells):
     Only touched cells are written: cov (float32 grid) gets their coverage in (0, 1], owner (int8
     grid) the finger index (0 convex on tool -y, 1 concave on tool +y); every other cell must hold
     0 / -1 already. cells (int64, flat) receives the touched cells' flat indices in i, j, k order.
-    Each grid column is only searched where the tool-frame slab bounds of a finger, widened by a
-    cell, can hold a touched cell (a cell is touched where the signed distance is below half a cell).
+    Each grid column is only searched where it passes within half a cell of a finger's tool-frame
+    slab (a cell is touched where the signed distance is below half a cell).
     """
     nx, ny, nz = cov.shape
     thick, width, tip, body, sag = geom[0], geom[1], geom[2], geom[3], geom[4]
     geom_t = (thick, width, tip, body, sag)
     sag_lo, sag_hi = min(sag, 0.0), max(sag, 0.0)
-    half_w, margin = 0.5 * width, h
+    # A cell is touched where a finger's signed distance is below half a cell, so only where each
+    # tool coordinate is within half a cell of the finger's slab (plus a tolerance for rounding).
+    half_w, margin = 0.5 * width, 0.5 * h + 1e-6 * h
     y_lo0, y_hi0 = -0.5 * gap - thick + sag_lo - margin, -0.5 * gap + sag_hi + margin
     y_lo1, y_hi1 = 0.5 * gap + sag_lo - margin, 0.5 * gap + thick + sag_hi + margin
     # Tool coordinates along a column: q(k) = q(0) + k * h * R[2, :].
     bx, by, bz = rot[2, 0] * h, rot[2, 1] * h, rot[2, 2] * h
+    ix = 1.0 / bx if abs(bx) >= 1e-12 else 0.0
+    iy = 1.0 / by if abs(by) >= 1e-12 else 0.0
+    iz = 1.0 / bz if abs(bz) >= 1e-12 else 0.0
     pz0 = origin[2] + 0.5 * h - tcp[2]
     n = 0
     for i in range(lo[0], hi[0]):
@@ -106,10 +112,10 @@ def cover_cells(cov, owner, lo, hi, origin, h, rot, tcp, gap, geom, cells):
             ax = rot[0, 0] * px + rot[1, 0] * py + rot[2, 0] * pz0
             ay = rot[0, 1] * px + rot[1, 1] * py + rot[2, 1] * pz0
             az = rot[0, 2] * px + rot[1, 2] * py + rot[2, 2] * pz0
-            k0, k1 = _k_range(ax, bx, -half_w - margin, half_w + margin, lo[2], hi[2])
-            k0, k1 = _k_range(az, bz, -body - margin, tip + margin, k0, k1)
-            s0, e0 = _k_range(ay, by, y_lo0, y_hi0, k0, k1)
-            s1, e1 = _k_range(ay, by, y_lo1, y_hi1, k0, k1)
+            k0, k1 = _k_range(ax, bx, ix, -half_w - margin, half_w + margin, lo[2], hi[2])
+            k0, k1 = _k_range(az, bz, iz, -body - margin, tip + margin, k0, k1)
+            s0, e0 = _k_range(ay, by, iy, y_lo0, y_hi0, k0, k1)
+            s1, e1 = _k_range(ay, by, iy, y_lo1, y_hi1, k0, k1)
             if e0 <= s0:
                 s0, e0 = s1, e1
             elif e1 <= s1:
