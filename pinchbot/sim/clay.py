@@ -373,6 +373,20 @@ def pinch_motion(
     return moved, lost, stamp
 
 
+@njit(cache=True)
+def top_layer(occ) -> int:
+    """1 + the highest layer k holding any clay (0 if none)."""
+    nx, ny, nz = occ.shape
+    top = 0
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz - 1, top - 1, -1):
+                if occ[i, j, k] != 0.0:
+                    top = k + 1
+                    break
+    return top
+
+
 def cylinder_occupancy(shape, origin, h, centre_xy, radius_m, height_m, supersample: int = 4) -> np.ndarray:
     """Fractional occupancy (float32 grid) of a solid upright cylinder standing on the grid floor."""
     s = supersample

@@ -195,17 +195,17 @@ class ClayWorld:
         start = pose.position_m - g.approach_m * pose.approach_axis
         n_app = int(np.ceil(g.approach_m / step))
         tcps = start + (np.arange(1, n_app + 1) / n_app)[:, None] * (pose.position_m - start)
-        lo, hi = self._windows(pose.rotation, tcps, g.open_m)
+        gaps = np.full(n_app, g.open_m)
+        lo, hi = self._windows(pose.rotation, tcps, gaps)
         dirs = np.stack([pose.approach_axis, pose.approach_axis])
-        moved, lost = self._motion(pose.rotation, tcps, np.full(n_app, g.open_m), lo, hi, dirs, 0.0, 0.0)
+        moved, lost = self._motion(pose.rotation, tcps, gaps, lo, hi, dirs, 0.0, 0.0)
 
         # Close from open_m to d: each finger moves (open_m - d) / 2 along the closing axis.
         travel = max(g.open_m - d, 0.0) / 2
         n_close = max(int(np.ceil(travel / step)), 1)
         gaps = g.open_m - 2 * travel * np.arange(1, n_close + 1) / n_close
         tcps = np.broadcast_to(pose.position_m, (n_close, 3))
-        boxes = [self._windows(pose.rotation, pose.position_m[None], gap) for gap in gaps]
-        lo, hi = np.concatenate([b[0] for b in boxes]), np.concatenate([b[1] for b in boxes])
+        lo, hi = self._windows(pose.rotation, tcps, gaps)
         dirs = np.stack([pose.closing_axis, -pose.closing_axis])
         moved, lost = self._motion(pose.rotation, tcps, gaps, lo, hi, dirs, moved, lost)
 
@@ -229,20 +229,24 @@ class ClayWorld:
         }
 
     # -------------------------------------------------------------- internals
-    def _windows(self, rot: np.ndarray, tcps: np.ndarray, gap: float) -> tuple[np.ndarray, np.ndarray]:
+    def _windows(self, rot: np.ndarray, tcps: np.ndarray, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Grid index boxes (lo, hi), (n, 3) each, around both fingers at TCPs ``tcps`` (n, 3) [m] and
-        opening ``gap`` [m], cut above the clay (nothing to push there)."""
+        openings ``gaps`` (n,) [m], cut above the clay (nothing to push there)."""
         g = self.config.gripper
-        half_y = gap / 2 + g.thickness_m + g.curvature_m
-        corners = np.array(
-            [
-                [x, y, z]
-                for x in (-g.width_m / 2, g.width_m / 2)
-                for y in (-half_y, half_y)
-                for z in (-g.body_m, g.tip_m)
-            ]
-        )
-        world = tcps[:, None, :] + (corners @ rot.T)[None]
+        openings, which = np.unique(gaps, return_inverse=True)
+        offsets = []
+        for gap in openings:
+            half_y = gap / 2 + g.thickness_m + g.curvature_m
+            corners = np.array(
+                [
+                    [x, y, z]
+                    for x in (-g.width_m / 2, g.width_m / 2)
+                    for y in (-half_y, half_y)
+                    for z in (-g.body_m, g.tip_m)
+                ]
+            )
+            offsets.append(corners @ rot.T)
+        world = tcps[:, None, :] + np.stack(offsets)[which.reshape(-1)]
         lo = np.floor((world.min(axis=1) - self.h - self.origin) / self.h).astype(np.int64)
         hi = np.ceil((world.max(axis=1) + self.h - self.origin) / self.h).astype(np.int64) + 1
         hi[:, 2] = np.minimum(hi[:, 2], self._top_k + WINDOW_HEADROOM_CELLS)
@@ -279,13 +283,12 @@ class ClayWorld:
         return moved, lost
 
     def _update_top(self) -> None:
-        filled = np.flatnonzero(self.occ.any(axis=(0, 1)))
-        self._top_k = int(filled[-1]) + 1 if len(filled) else 0
+        self._top_k = clay.top_layer(self.occ)
 
     def _tear(self, pose: ToolPose, d: float) -> float:
         """Remove the clay left between the pads (a wall thinner than ``min_wall_m``) -> lost volume [m^3]."""
         g = self.config.gripper
-        lo, hi = (b[0] for b in self._windows(pose.rotation, pose.position_m[None], d))
+        lo, hi = (b[0] for b in self._windows(pose.rotation, pose.position_m[None], np.array([d])))
         idx = np.stack(np.meshgrid(*[np.arange(a, b) for a, b in zip(lo, hi)], indexing="ij"), -1).reshape(
             -1, 3
         )
