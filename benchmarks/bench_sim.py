@@ -165,11 +165,15 @@ def compare(baseline_rev: str, rounds: int, repeats: int) -> None:
 
 def main() -> None:
     from pinchbot.metrics import chamfer_mm, emd_mm
+    from pinchbot.sim.demonstrator import demonstrate
     from pinchbot.sim.world import ClayWorld
 
     m = measure(repeats=3)
-    world = ClayWorld()
+    world = ClayWorld()  # the EMD pair: two samplings of the bowl after the 30 demonstrator pinches
     world.reset(0.06)
+    ep = demonstrate(0.06, 0.10, seed=0, n_points=64)
+    for a in np.concatenate([ep.actions, ep.actions[: max(0, N_PINCHES - ep.length)]])[:N_PINCHES]:
+        world.pinch(a)
     a, b = world.sample_surface(2048, seed=1), world.sample_surface(2048, seed=2)
     t = time.perf_counter()
     emd = emd_mm(a, b)
