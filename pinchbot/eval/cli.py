@@ -67,6 +67,14 @@ def register(sub) -> None:
         default=None,
         help="folder caching the goal demonstrations (default OUT/goals); share it between evaluations",
     )
+    e.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="where episodes run: local processes (--workers) or a Ray cluster (pip install 'pinchbot[ray]'; "
+        "its workers need the run folder and --out on a shared file system)",
+    )
+    e.add_argument("--address", help="Ray cluster to join (default: a local Ray instance)")
     e.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     e.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="EvalConfig overrides")
     e.set_defaults(func=_eval)
@@ -131,9 +139,11 @@ def _eval(args) -> int:
     from pinchbot.eval.plots import eval_figures
     from pinchbot.eval.runner import EvalConfig, evaluate
     from pinchbot.eval.tables import eval_summary
+    from pinchbot.utils.executor import make_executor
 
     cfg = load_config(EvalConfig, args.config, eval_overrides(args))
-    evaluate(args.policy, args.out, cfg, cache_dir=args.goal_cache)
+    executor = make_executor(args.executor, cfg.workers, args.address)
+    evaluate(args.policy, args.out, cfg, cache_dir=args.goal_cache, executor=executor)
     if not args.no_figures:
         for path in eval_figures(args.out):
             print(f"figure: {path}")

@@ -21,9 +21,7 @@ zero-argument factory returning a policy object.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -39,6 +37,7 @@ from pinchbot.eval.tables import write_eval_summary
 from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M
 from pinchbot.sim.env import PinchPotEnv
 from pinchbot.utils.device import resolve_device
+from pinchbot.utils.executor import Executor, LocalExecutor
 
 __all__ = ["DEMONSTRATOR", "EvalConfig", "evaluate", "make_env", "run_episode"]
 
@@ -125,7 +124,8 @@ def _init_worker(source, cfg: EvalConfig, cache_dir: str, threads: int | None = 
     _WORKER.update(source=source, env=env, cfg=cfg, cache_dir=cache_dir)
 
 
-def _worker_episode(spec: GoalSpec, out_dir: str) -> dict:
+def _episode_job(job: tuple[GoalSpec, str]) -> dict:
+    spec, out_dir = job
     w = _WORKER
     return run_episode(w["env"], w["source"], spec, w["cfg"], out_dir, w["cache_dir"])
 
@@ -160,11 +160,14 @@ def evaluate(
     cfg: EvalConfig | None = None,
     cache_dir: str | Path | None = None,
     progress: bool = True,
+    executor: Executor | None = None,
 ) -> list[dict]:
     """Evaluate ``policy`` (run dir, ``"demonstrator"`` or factory) on every (goal, run); resumable.
 
     Returns the episode records in goal/run order (finished ones read from disk, new ones run).
     ``cache_dir`` holds the goal demonstrations (default ``out_dir/goals``; share it between evaluations).
+    ``executor`` runs the episodes (``pinchbot.utils.executor``; default ``LocalExecutor(cfg.workers)``;
+    a Ray cluster's workers need the run folder and ``out_dir`` on a shared file system).
     """
     cfg = cfg or EvalConfig()
     resolve_device(cfg.device, "eval.device")
@@ -183,44 +186,23 @@ def evaluate(
             records[s.name] = rec
     todo = [s for s in specs if s.name not in records]
     bar = _progress(len(specs), len(records), progress, f"eval {out_dir.name}")
+    # The policy runs single-threaded in this process as in the workers: torch's results depend on
+    # the thread count in the last bits, and the clay amplifies that, so 1 and K workers agree.
+    threads = torch.get_num_threads()
+    jobs = [(s, str(out_dir)) for s in todo]
+    init = (source, cfg, cache_dir, EVAL_TORCH_THREADS)
     try:
-        if todo and cfg.workers == 1:
-            # The policy runs single-threaded here as in the workers: torch's results depend on the
-            # thread count in the last bits, and the clay amplifies that, so 1 and K workers agree.
-            threads = torch.get_num_threads()
-            _init_worker(source, cfg, cache_dir, EVAL_TORCH_THREADS)
-            try:
-                for s in todo:
-                    records[s.name] = _worker_episode(s, str(out_dir))
-                    _tick(bar, records[s.name])
-            finally:
-                torch.set_num_threads(threads)
-        elif todo:
-            _run_pool(source, cfg, cache_dir, todo, out_dir, records, bar)
+        if jobs:
+            run = (executor or LocalExecutor(cfg.workers)).map_unordered
+            for i, rec in run(_episode_job, jobs, initializer=_init_worker, initargs=init):
+                records[todo[i].name] = rec
+                _tick(bar, rec)
     finally:
+        torch.set_num_threads(threads)
         if bar is not None:
             bar.close()
     write_eval_summary(out_dir)
     return [records[s.name] for s in specs]
-
-
-def _run_pool(source, cfg, cache_dir, todo, out_dir, records, bar) -> None:
-    workers = min(cfg.workers, len(todo))
-    with ProcessPoolExecutor(
-        workers,
-        mp_context=mp.get_context("spawn"),
-        initializer=_init_worker,
-        initargs=(source, cfg, cache_dir, EVAL_TORCH_THREADS),
-    ) as pool:
-        futures = {pool.submit(_worker_episode, s, str(out_dir)): s for s in todo}
-        try:
-            for fut in as_completed(futures):
-                rec = fut.result()
-                records[futures[fut].name] = rec
-                _tick(bar, rec)
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
 
 
 def _progress(total: int, done: int, enabled: bool, desc: str):
