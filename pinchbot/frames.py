@@ -174,3 +174,16 @@ def rotate_about_stage_xy(xy: np.ndarray, angle_deg: float) -> np.ndarray:
     a = np.deg2rad(angle_deg)
     rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
     return (np.asarray(xy) - c) @ rot.T + c
+
+
+def pose_matrix(position_m, rotation: np.ndarray) -> np.ndarray:
+    """4x4 rigid transform from a position (3,) [m] and a 3x3 rotation."""
+    T = np.eye(4)
+    T[:3, :3] = rotation
+    T[:3, 3] = position_m
+    return T
+
+
+# The end-effector (tool) pose at which the wrist camera looks down into the bowl: 4x4 base-from-tool.
+OBSERVATION_POSE = pose_matrix(OBSERVATION_POSITION_M, tool_rotation(0.0, 0.0, 0.0))
+OBSERVATION_POSE.setflags(write=False)

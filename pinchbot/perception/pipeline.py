@@ -1,0 +1,446 @@
+"""The one fusion pipeline, for simulated and real frames alike (paper Sec. III-C).
+
+For every camera: :func:`deproject` the valid depth pixels into the camera frame,
+:func:`to_base_frame` with the camera's pose (a wrist camera through the end-effector pose at
+capture), keep the points in the clay's position box (:func:`crop_box`) and colour window
+(:func:`crop_hsv`), and drop isolated points (:func:`remove_outliers`). Then the wrist cloud is
+aligned to the fixed cameras' cloud with ICP (:func:`icp_align_wrist`, absorbing proprioceptive and
+hand-eye error), the clouds are merged, and :func:`downsample_exact` picks exactly ``n_points``.
+
+Downsampling: one measured point per occupied ``voxel_m`` voxel (a seeded random pick within the
+voxel), then a seeded uniform choice of ``n_points`` of those. The voxel step removes the density
+differences between cameras (near cameras and overlaps see more pixels per cm^2), so the result is
+close to the area-uniform samples of the true surface the oracle observation gives (farthest-point
+sampling would give evenly spaced points instead, a distribution the policies were never trained
+on, and costs ~10x more); the kept points are measured points, so each one traces back to a pixel.
+
+Every stage is a function of arrays one can call and test alone; :func:`fuse_detailed` runs them
+and keeps what each stage did (per-camera clouds, the ICP correction, timings, warnings).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pinchbot.frames import N_POINTS
+from pinchbot.perception.frames import CameraFrame
+from pinchbot.perception.rig import CameraSpec, Rig
+
+MIN_ICP_POINTS = 50
+
+
+class PerceptionWarning(UserWarning):
+    """A camera contributed nothing or a stage was skipped; the message names the camera."""
+
+
+# ------------------------------------------------------------------------------------ stages
+def camera_pose(frame: CameraFrame, spec: CameraSpec) -> np.ndarray:
+    """4x4 camera-to-base pose of ``frame``: ``T_base_cam``, or ``T_base_ee @ T_ee_cam`` for a wrist camera."""
+    if spec.mount == "fixed":
+        return spec.T_base_cam
+    if frame.T_base_ee is None:
+        raise ValueError(
+            f"camera {spec.name!r}: a wrist frame needs T_base_ee (the end-effector pose at capture)"
+        )
+    return frame.T_base_ee @ spec.T_ee_cam
+
+
+def deproject(
+    frame: CameraFrame, depth_range_m=(0.0, np.inf), roi=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Valid depth pixels -> (points (N, 3) float64 [m] camera frame, rgb (N, 3) uint8, flat pixel index (N,)).
+
+    A pixel is valid when its depth is finite and inside ``depth_range_m`` (0 and NaN are missing).
+    roi: optional pixel rectangle (v0, v1, u0, u1); pixels outside it are skipped.
+    """
+    v0, v1, u0, u1 = (0, frame.height, 0, frame.width) if roi is None else roi
+    d = frame.depth_m[v0:v1, u0:u1]
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(d) & (d > max(depth_range_m[0], 0.0)) & (d < depth_range_m[1])
+    vv, uu = np.nonzero(valid)
+    z = d[vv, uu].astype(np.float64)
+    vv, uu = vv + v0, uu + u0
+    k = frame.intrinsics
+    pts = np.stack([(uu - k.cx) * (z / k.fx), (vv - k.cy) * (z / k.fy), z], axis=1)
+    return pts, frame.rgb[vv, uu], vv * frame.width + uu
+
+
+def box_roi(T_base_cam: np.ndarray, intrinsics, box_min_m, box_max_m, margin_px: int = 2):
+    """Pixel rectangle (v0, v1, u0, u1) that holds the image of the box [m, base frame], or None
+    (the whole image) when the box reaches behind the camera. A conservative speed-up: no pixel
+    outside it can deproject into the box."""
+    lo, hi = np.asarray(box_min_m, float), np.asarray(box_max_m, float)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    inv = np.linalg.inv(T_base_cam)
+    pc = corners @ inv[:3, :3].T + inv[:3, 3]
+    if np.any(pc[:, 2] <= 1e-3):
+        return None
+    k = intrinsics
+    u = k.fx * pc[:, 0] / pc[:, 2] + k.cx
+    v = k.fy * pc[:, 1] / pc[:, 2] + k.cy
+    u0, u1 = np.clip([np.floor(u.min()) - margin_px, np.ceil(u.max()) + margin_px + 1], 0, k.width).astype(
+        int
+    )
+    v0, v1 = np.clip([np.floor(v.min()) - margin_px, np.ceil(v.max()) + margin_px + 1], 0, k.height).astype(
+        int
+    )
+    return int(v0), int(v1), int(u0), int(u1)
+
+
+def to_base_frame(points_m: np.ndarray, T_base_cam: np.ndarray) -> np.ndarray:
+    """Points (N, 3) [m] in the camera frame -> (N, 3) in the robot base frame."""
+    R, t = T_base_cam[:3, :3], T_base_cam[:3, 3]
+    x, y, z = points_m[:, 0], points_m[:, 1], points_m[:, 2]
+    # Written out: a (N, 3) @ (3, 3) product goes through BLAS threads, slower here than this.
+    return np.stack([R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i] for i in range(3)], axis=1)
+
+
+def crop_box(points_m: np.ndarray, box_min_m, box_max_m) -> np.ndarray:
+    """(N,) bool: points inside the axis-aligned box [m] (robot base frame)."""
+    return np.all((points_m >= np.asarray(box_min_m)) & (points_m <= np.asarray(box_max_m)), axis=1)
+
+
+def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """uint8 colours (N, 3) -> (hue [deg, 0-360), saturation [0-1], value [0-1])."""
+    c = rgb.astype(np.float32) / 255.0
+    mx, mn = c.max(axis=1), c.min(axis=1)
+    delta = mx - mn
+    safe = np.where(delta > 0, delta, 1.0)
+    r, g, b = c[:, 0], c[:, 1], c[:, 2]
+    h = np.where(mx == r, (g - b) / safe % 6.0, np.where(mx == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0))
+    h = np.where(delta > 0, h * 60.0, 0.0)
+    s = np.where(mx > 0, delta / np.where(mx > 0, mx, 1.0), 0.0)
+    return h, s, mx
+
+
+def crop_hsv(rgb: np.ndarray, hue_deg, sat_min: float, val_min: float) -> np.ndarray:
+    """(N,) bool: colours (N, 3) uint8 inside the clay's HSV window (hue low > high wraps through 0)."""
+    h, s, v = rgb_to_hsv(rgb)
+    lo, hi = hue_deg
+    in_hue = (h >= lo) & (h <= hi) if lo <= hi else (h >= lo) | (h <= hi)
+    return in_hue & (s >= sat_min) & (v >= val_min)
+
+
+def remove_outliers(points_m: np.ndarray, n_neighbors: int = 16, std_ratio: float = 2.5) -> np.ndarray:
+    """(N,) bool: statistical outlier removal (Open3D); False where a point's mean distance to its
+    ``n_neighbors`` nearest neighbours is more than ``std_ratio`` std above the cloud's mean."""
+    import open3d as o3d
+
+    keep = np.zeros(len(points_m), dtype=bool)
+    if len(points_m) <= n_neighbors:
+        keep[:] = True
+        return keep
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points_m, dtype=np.float64)))
+    _, idx = pcd.remove_statistical_outlier(nb_neighbors=n_neighbors, std_ratio=std_ratio)
+    keep[np.asarray(idx, dtype=np.int64)] = True
+    return keep
+
+
+@dataclass
+class IcpResult:
+    """A rigid correction of the wrist cloud, base frame: ``p_corrected = T[:3, :3] @ p + T[:3, 3]``.
+
+    fitness: fraction of wrist points with a fixed-camera point within the finest distance;
+    rmse_m: RMS residual of those [m]; shift_m / angle_deg: how far the correction moves the wrist
+    cloud's centroid [m] and rotates it [deg].
+    """
+
+    T: np.ndarray
+    fitness: float
+    rmse_m: float
+    shift_m: float
+    angle_deg: float
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle [deg] of a 3x3 rotation."""
+    return float(np.rad2deg(np.arccos(np.clip((np.trace(R[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def estimate_normals(points_m: np.ndarray, eye_m, radius_m: float = 0.006) -> np.ndarray:
+    """Unit normals (N, 3) of a cloud (N, 3) [m] from its local neighbourhoods (Open3D), turned
+    towards the camera at ``eye_m`` that saw it (so they point out of the clay's material)."""
+    import open3d as o3d
+
+    if len(points_m) < 3:
+        return np.tile([0.0, 0.0, 1.0], (len(points_m), 1))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points_m, np.float64)))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=24))
+    n = np.asarray(pcd.normals)
+    flip = np.einsum("ij,ij->i", n, np.asarray(eye_m) - points_m) < 0
+    n[flip] *= -1.0
+    return n
+
+
+def icp_align_wrist(
+    wrist_m: np.ndarray,
+    fixed_m: np.ndarray,
+    wrist_normals: np.ndarray,
+    fixed_normals: np.ndarray,
+    max_corr_m=(0.03, 0.01, 0.004),
+    max_normal_deg: float = 60.0,
+    iterations: int = 25,
+) -> IcpResult:
+    """Point-to-plane ICP of the wrist cloud (N, 3) onto the fixed cameras' cloud (M, 3) [m], base frame.
+
+    Coarse to fine over the correspondence distances ``max_corr_m``, with Huber weights, and a pair
+    counts only when its normals (turned towards the cameras that saw them) agree within
+    ``max_normal_deg``: the wrist camera sees the inside of the bowl, the side cameras the outside,
+    and the two faces of a wall lie a wall's thickness apart with opposite normals, so without this
+    check the inner wall would be pulled onto the outer one.
+    """
+    from scipy.spatial import cKDTree
+
+    src, src_n = np.asarray(wrist_m, np.float64), np.asarray(wrist_normals, np.float64)
+    dst, dst_n = np.asarray(fixed_m, np.float64), np.asarray(fixed_normals, np.float64)
+    tree = cKDTree(dst)
+    c = src.mean(axis=0)
+    R, t = np.eye(3), np.zeros(3)
+    cos_max = np.cos(np.deg2rad(max_normal_deg))
+    fitness, rmse = 0.0, np.inf
+    for dist in max_corr_m:
+        for _ in range(iterations):
+            p = (src - c) @ R.T + c + t
+            d, j = tree.query(p, k=1, distance_upper_bound=dist)
+            ok = np.isfinite(d)
+            ok[ok] &= np.einsum("ij,ij->i", src_n[ok] @ R.T, dst_n[j[ok]]) > cos_max
+            if ok.sum() < 6:
+                break
+            q, n = dst[j[ok]], dst_n[j[ok]]
+            r = np.einsum("ij,ij->i", p[ok] - q, n)
+            J = np.concatenate([np.cross(p[ok] - c - t, n), n], axis=1)
+            huber = dist / 3.0
+            w = np.where(np.abs(r) <= huber, 1.0, huber / np.maximum(np.abs(r), 1e-12))
+            H = J.T @ (J * w[:, None])
+            # A weak prior towards no correction (1e-3 of the mean curvature per axis): motions the
+            # shape does not constrain (turning a round bowl about its axis) stay put instead of drifting.
+            lam = 1e-3 * np.repeat([np.trace(H[:3, :3]) / 3, np.trace(H[3:, 3:]) / 3], 3) + 1e-12
+            prior = np.concatenate([_matrix_rotvec(R), t])
+            x = -np.linalg.solve(H + np.diag(lam), J.T @ (w * r) + lam * prior)
+            dR = _rotvec_matrix(x[:3])
+            R, t = dR @ R, dR @ t + x[3:]
+            fitness, rmse = ok.mean(), float(np.sqrt(np.mean(r**2)))
+            if np.linalg.norm(x[:3]) < 1e-6 and np.linalg.norm(x[3:]) < 1e-7:
+                break
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, c + t - R @ c
+    shift = float(np.linalg.norm(t))
+    return IcpResult(T, float(fitness), rmse, shift, rotation_angle_deg(T))
+
+
+def _matrix_rotvec(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def _rotvec_matrix(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (Rodrigues)."""
+    a = np.linalg.norm(w)
+    if a < 1e-12:
+        return np.eye(3)
+    k = w / a
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+
+
+def downsample_exact(points_m: np.ndarray, n_points: int = N_POINTS, voxel_m: float = 0.002, seed: int = 0):
+    """Indices (n_points,) into ``points_m`` (N, 3): a uniform downsampling to exactly ``n_points``.
+
+    One point per occupied voxel (seeded random pick), then ``n_points`` of those uniformly at random
+    (seeded). With too few occupied voxels the voxel is halved once, then raw points are drawn; with
+    fewer than ``n_points`` points in all, points repeat (drawn with replacement).
+    """
+    n = len(points_m)
+    if n == 0:
+        raise ValueError("downsample_exact: the cloud is empty")
+    if n_points < 1:
+        raise ValueError(f"n_points must be >= 1, got {n_points}")
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(n)
+    for voxel in (voxel_m, voxel_m / 2):
+        keys = np.floor(points_m[order] / voxel).astype(np.int64)
+        keys -= keys.min(axis=0)
+        span = keys.max(axis=0) + 1
+        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+        _, first = np.unique(flat, return_index=True)
+        if len(first) >= n_points:
+            reps = order[first]
+            return reps[rng.choice(len(reps), n_points, replace=False)]
+    return order[rng.choice(n, n_points, replace=n < n_points)]
+
+
+# ----------------------------------------------------------------------------------- fusion
+@dataclass
+class CameraCloud:
+    """One camera's clay points after cropping and outlier removal (base frame, after ICP for the wrist).
+
+    points_m (N, 3) float64 [m]; pixel (N,) flat pixel index into the frame; eye_m (3,) the camera's
+    position [m] (before ICP); counts: points left
+    after each stage ("valid", "box", "hsv", "outliers").
+    """
+
+    camera: str
+    points_m: np.ndarray
+    pixel: np.ndarray
+    eye_m: np.ndarray
+    counts: dict = field(default_factory=dict)
+
+
+@dataclass
+class Fusion:
+    """What :func:`fuse_detailed` did.
+
+    cloud: (n_points, 3) float32 [m] base frame; source_camera (n_points,) index into ``cameras``,
+    source_pixel (n_points,) flat pixel index in that camera's frame; clouds: per-camera
+    :class:`CameraCloud`; icp: the wrist correction (None if not run); timings_s: seconds per stage;
+    warnings: the messages raised as :class:`PerceptionWarning`.
+    """
+
+    cloud: np.ndarray
+    cameras: list[str]
+    source_camera: np.ndarray
+    source_pixel: np.ndarray
+    clouds: dict
+    icp: IcpResult | None
+    timings_s: dict
+    warnings: list
+
+
+def camera_cloud(frame: CameraFrame, spec: CameraSpec, rig: Rig, timings: dict | None = None) -> CameraCloud:
+    """Deproject, transform, crop (box, colour) and clean one frame -> :class:`CameraCloud`."""
+    timings = {} if timings is None else timings
+    t0 = time.perf_counter()
+    if (frame.width, frame.height) != (spec.width, spec.height):
+        raise ValueError(
+            f"camera {spec.name!r}: frame is {frame.width}x{frame.height}, the rig says {spec.width}x{spec.height}"
+        )
+    T = camera_pose(frame, spec)
+    pts, rgb, pix = deproject(
+        frame, rig.depth_range_m, box_roi(T, frame.intrinsics, rig.crop_min_m, rig.crop_max_m)
+    )
+    pts = to_base_frame(pts, T)
+    t1 = time.perf_counter()
+    counts = {"valid": len(pts)}
+    keep = crop_box(pts, rig.crop_min_m, rig.crop_max_m)
+    pts, rgb, pix = pts[keep], rgb[keep], pix[keep]
+    counts["box"] = len(pts)
+    keep = crop_hsv(rgb, rig.hue_deg, rig.sat_min, rig.val_min)
+    pts, pix = pts[keep], pix[keep]
+    counts["hsv"] = len(pts)
+    t2 = time.perf_counter()
+    keep = remove_outliers(pts, rig.outlier_neighbors, rig.outlier_std)
+    pts, pix = pts[keep], pix[keep]
+    counts["outliers"] = len(pts)
+    t3 = time.perf_counter()
+    for name, dt in (("deproject", t1 - t0), ("crop", t2 - t1), ("outliers", t3 - t2)):
+        timings[name] = timings.get(name, 0.0) + dt
+    return CameraCloud(spec.name, pts, pix, T[:3, 3].copy(), counts)
+
+
+def _icp_input(clouds: list[CameraCloud], voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel-downsampled points and camera-facing normals of some camera clouds, concatenated."""
+    import open3d as o3d
+
+    pts, nrm = [], []
+    for cc in clouds:
+        if len(cc.points_m) == 0:
+            continue
+        p = np.asarray(
+            o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cc.points_m)).voxel_down_sample(voxel_m).points
+        )
+        pts.append(p)
+        nrm.append(estimate_normals(p, cc.eye_m, radius_m=4 * voxel_m))
+    return np.concatenate(pts), np.concatenate(nrm)
+
+
+def fuse_detailed(frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS, seed: int = 0) -> Fusion:
+    """Run the whole pipeline on one observation's frames -> :class:`Fusion` (see the module docstring).
+
+    Errors (ValueError) name the camera: a frame of a camera the rig lacks, a wrong image size, a
+    wrist frame without ``T_base_ee``, or no clay in any camera. A camera that sees no clay or has
+    no valid depth only warns (:class:`PerceptionWarning`).
+    """
+    if not frames:
+        raise ValueError("fuse: no camera frames given")
+    timings: dict = {}
+    messages: list[str] = []
+
+    def warn(msg: str) -> None:
+        messages.append(msg)
+        warnings.warn(msg, PerceptionWarning, stacklevel=3)
+
+    seen = set()
+    clouds: dict[str, CameraCloud] = {}
+    for frame in frames:
+        if not isinstance(frame, CameraFrame):
+            raise ValueError(f"fuse: expected CameraFrame objects, got {type(frame).__name__}")
+        spec = rig.camera(frame.camera)
+        if frame.camera in seen:
+            raise ValueError(f"camera {frame.camera!r}: more than one frame in one observation")
+        seen.add(frame.camera)
+        cc = camera_cloud(frame, spec, rig, timings)
+        if cc.counts["valid"] == 0:
+            warn(
+                f"camera {spec.name!r}: no valid depth (every pixel is 0, NaN or out of range); it adds nothing"
+            )
+        elif len(cc.points_m) == 0:
+            warn(
+                f"camera {spec.name!r}: sees no clay (no pixel in the crop box and colour window); it adds nothing"
+            )
+        clouds[spec.name] = cc
+
+    t0 = time.perf_counter()
+    icp = None
+    wrist = rig.wrist
+    if wrist is not None and wrist.name in clouds and len(clouds[wrist.name].points_m):
+        fixed = [clouds[c.name] for c in rig.fixed if c.name in clouds]
+        w = clouds[wrist.name]
+        if sum(len(f.points_m) for f in fixed) < MIN_ICP_POINTS or len(w.points_m) < MIN_ICP_POINTS:
+            warn(
+                f"camera {wrist.name!r}: too few clay points for ICP; the wrist cloud stays at its end-effector pose"
+            )
+        else:
+            wp, wn = _icp_input([w], 1.5 * rig.voxel_m)
+            fp, fn = _icp_input(fixed, 1.5 * rig.voxel_m)
+            icp = icp_align_wrist(wp, fp, wn, fn, rig.icp_max_corr_m)
+            if icp.shift_m > rig.icp_max_correction_m or icp.angle_deg > rig.icp_max_correction_deg:
+                warn(
+                    f"camera {wrist.name!r}: ICP correction of {icp.shift_m * 1000:.1f} mm / {icp.angle_deg:.1f} deg "
+                    "exceeds the rig's limit; not applied"
+                )
+                icp = None
+            else:
+                w.points_m = to_base_frame(w.points_m, icp.T)
+    timings["icp"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    names = [n for n in clouds if len(clouds[n].points_m)]
+    if not names:
+        raise ValueError(f"no camera saw any clay (cameras: {sorted(clouds)}); is the clay in the crop box?")
+    merged = np.concatenate([clouds[n].points_m for n in names])
+    cam_idx = np.concatenate([np.full(len(clouds[n].points_m), i) for i, n in enumerate(names)])
+    pix = np.concatenate([clouds[n].pixel for n in names])
+    if len(merged) < n_points:
+        warn(f"only {len(merged)} clay points from all cameras; points repeat to make {n_points}")
+    pick = downsample_exact(merged, n_points, rig.voxel_m, seed)
+    timings["downsample"] = time.perf_counter() - t0
+    return Fusion(
+        cloud=merged[pick].astype(np.float32),
+        cameras=names,
+        source_camera=cam_idx[pick],
+        source_pixel=pix[pick],
+        clouds=clouds,
+        icp=icp,
+        timings_s=timings,
+        warnings=messages,
+    )
+
+
+def fuse(frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS, seed: int = 0) -> np.ndarray:
+    """Fused clay cloud (n_points, 3) float32 [m], robot base frame, from one observation's frames."""
+    return fuse_detailed(frames, rig, n_points, seed).cloud
