@@ -23,6 +23,7 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -50,20 +51,20 @@ def camera_pose(frame: CameraFrame, spec: CameraSpec) -> np.ndarray:
 
 
 def deproject(
-    frame: CameraFrame, depth_range_m=(0.0, np.inf), roi=None
+    frame: CameraFrame, depth_range_m=(0.0, np.inf), pixels=None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Valid depth pixels -> (points (N, 3) float64 [m] camera frame, rgb (N, 3) uint8, flat pixel index (N,)).
+    """Valid depth pixels -> (points (N, 3) [m] camera frame, rgb (N, 3) uint8, flat pixel index (N,)).
 
     A pixel is valid when its depth is finite and inside ``depth_range_m`` (0 and NaN are missing).
-    roi: optional pixel rectangle (v0, v1, u0, u1); pixels outside it are skipped.
+    pixels: optional (H, W) bool mask; only those pixels are considered.
     """
-    v0, v1, u0, u1 = (0, frame.height, 0, frame.width) if roi is None else roi
-    d = frame.depth_m[v0:v1, u0:u1]
+    d = frame.depth_m
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(d) & (d > max(depth_range_m[0], 0.0)) & (d < depth_range_m[1])
+    if pixels is not None:
+        valid &= pixels
     vv, uu = np.nonzero(valid)
     z = d[vv, uu].astype(np.float64)
-    vv, uu = vv + v0, uu + u0
     k = frame.intrinsics
     pts = np.stack([(uu - k.cx) * (z / k.fx), (vv - k.cy) * (z / k.fy), z], axis=1)
     return pts, frame.rgb[vv, uu], vv * frame.width + uu
@@ -118,11 +119,33 @@ def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def crop_hsv(rgb: np.ndarray, hue_deg, sat_min: float, val_min: float) -> np.ndarray:
-    """(N,) bool: colours (N, 3) uint8 inside the clay's HSV window (hue low > high wraps through 0)."""
+    """(N,) bool: colours (N, 3) uint8 inside the clay's HSV window (hue low > high wraps through 0).
+
+    Looked up in a table of all 2^24 colours (16 MB, built once per window), so a whole image costs
+    one gather instead of the HSV arithmetic per pixel."""
+    table = _hsv_table(tuple(float(h) for h in hue_deg), float(sat_min), float(val_min))
+    c = np.asarray(rgb, dtype=np.uint8).reshape(-1, 3).astype(np.int32)
+    return table[(c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]]
+
+
+def in_hsv_window(rgb: np.ndarray, hue_deg, sat_min: float, val_min: float) -> np.ndarray:
+    """The HSV test itself, computed per colour: (N,) bool for colours (N, 3) uint8."""
     h, s, v = rgb_to_hsv(rgb)
     lo, hi = hue_deg
     in_hue = (h >= lo) & (h <= hi) if lo <= hi else (h >= lo) | (h <= hi)
     return in_hue & (s >= sat_min) & (v >= val_min)
+
+
+@lru_cache(maxsize=4)
+def _hsv_table(hue_deg: tuple, sat_min: float, val_min: float) -> np.ndarray:
+    gb = np.stack(np.meshgrid(np.arange(256), np.arange(256), indexing="ij"), -1).reshape(-1, 2)
+    table = np.empty(1 << 24, dtype=bool)
+    rgb = np.empty((len(gb), 3), dtype=np.uint8)
+    rgb[:, 1:] = gb
+    for r in range(256):
+        rgb[:, 0] = r
+        table[r << 16 : (r + 1) << 16] = in_hsv_window(rgb, hue_deg, sat_min, val_min)
+    return table
 
 
 def remove_outliers(points_m: np.ndarray, n_neighbors: int = 16, std_ratio: float = 2.5) -> np.ndarray:
@@ -183,19 +206,23 @@ def icp_align_wrist(
     fixed_normals: np.ndarray,
     max_corr_m=(0.03, 0.01, 0.004),
     max_normal_deg: float = 60.0,
-    iterations: int = 25,
+    iterations: int = 15,
+    max_points: int = 1500,
 ) -> IcpResult:
     """Point-to-plane ICP of the wrist cloud (N, 3) onto the fixed cameras' cloud (M, 3) [m], base frame.
 
     Coarse to fine over the correspondence distances ``max_corr_m``, with Huber weights, and a pair
     counts only when its normals (turned towards the cameras that saw them) agree within
-    ``max_normal_deg``: the wrist camera sees the inside of the bowl, the side cameras the outside,
+    ``max_normal_deg``; at most ``max_points`` wrist points are used. The wrist camera sees the inside of the bowl, the side cameras the outside,
     and the two faces of a wall lie a wall's thickness apart with opposite normals, so without this
     check the inner wall would be pulled onto the outer one.
     """
     from scipy.spatial import cKDTree
 
     src, src_n = np.asarray(wrist_m, np.float64), np.asarray(wrist_normals, np.float64)
+    if len(src) > max_points:  # an even subset: enough to fix 6 degrees of freedom, and much faster
+        keep = np.linspace(0, len(src) - 1, max_points).astype(np.int64)
+        src, src_n = src[keep], src_n[keep]
     dst, dst_n = np.asarray(fixed_m, np.float64), np.asarray(fixed_normals, np.float64)
     tree = cKDTree(dst)
     c = src.mean(axis=0)
@@ -224,7 +251,7 @@ def icp_align_wrist(
             dR = _rotvec_matrix(x[:3])
             R, t = dR @ R, dR @ t + x[3:]
             fitness, rmse = ok.mean(), float(np.sqrt(np.mean(r**2)))
-            if np.linalg.norm(x[:3]) < 1e-6 and np.linalg.norm(x[3:]) < 1e-7:
+            if np.linalg.norm(x[:3]) < 2e-5 and np.linalg.norm(x[3:]) < 2e-6:
                 break
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, c + t - R @ c
@@ -248,6 +275,19 @@ def _rotvec_matrix(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
 
 
+def voxel_thin(points_m: np.ndarray, voxel_m: float, rng: np.random.Generator) -> np.ndarray:
+    """Indices into ``points_m`` (N, 3): one point per occupied ``voxel_m`` voxel, picked at random."""
+    if len(points_m) == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = rng.permutation(len(points_m))
+    keys = np.floor(points_m[order] / voxel_m).astype(np.int64)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    return order[first]
+
+
 def downsample_exact(points_m: np.ndarray, n_points: int = N_POINTS, voxel_m: float = 0.002, seed: int = 0):
     """Indices (n_points,) into ``points_m`` (N, 3): a uniform downsampling to exactly ``n_points``.
 
@@ -261,17 +301,11 @@ def downsample_exact(points_m: np.ndarray, n_points: int = N_POINTS, voxel_m: fl
     if n_points < 1:
         raise ValueError(f"n_points must be >= 1, got {n_points}")
     rng = np.random.default_rng(seed)
-    order = rng.permutation(n)
     for voxel in (voxel_m, voxel_m / 2):
-        keys = np.floor(points_m[order] / voxel).astype(np.int64)
-        keys -= keys.min(axis=0)
-        span = keys.max(axis=0) + 1
-        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-        _, first = np.unique(flat, return_index=True)
-        if len(first) >= n_points:
-            reps = order[first]
+        reps = voxel_thin(points_m, voxel, rng)
+        if len(reps) >= n_points:
             return reps[rng.choice(len(reps), n_points, replace=False)]
-    return order[rng.choice(n, n_points, replace=n < n_points)]
+    return rng.choice(n, n_points, replace=n < n_points)
 
 
 # ----------------------------------------------------------------------------------- fusion
@@ -281,7 +315,7 @@ class CameraCloud:
 
     points_m (N, 3) float64 [m]; pixel (N,) flat pixel index into the frame; eye_m (3,) the camera's
     position [m] (before ICP); counts: points left
-    after each stage ("valid", "box", "hsv", "outliers").
+    after each stage ("valid" depth pixels, "hsv", "box", "voxel", "outliers").
     """
 
     camera: str
@@ -311,8 +345,12 @@ class Fusion:
     warnings: list
 
 
-def camera_cloud(frame: CameraFrame, spec: CameraSpec, rig: Rig, timings: dict | None = None) -> CameraCloud:
-    """Deproject, transform, crop (box, colour) and clean one frame -> :class:`CameraCloud`."""
+def camera_cloud(
+    frame: CameraFrame, spec: CameraSpec, rig: Rig, timings: dict | None = None, seed: int = 0
+) -> CameraCloud:
+    """Deproject, transform, crop (box, colour), thin to one point per ``rig.voxel_m`` voxel (seeded)
+    and remove outliers in one frame -> :class:`CameraCloud`. Thinning first keeps the outlier
+    removal and ICP cheap and evens out the pixel density before the cameras are merged."""
     timings = {} if timings is None else timings
     t0 = time.perf_counter()
     if (frame.width, frame.height) != (spec.width, spec.height):
@@ -320,24 +358,29 @@ def camera_cloud(frame: CameraFrame, spec: CameraSpec, rig: Rig, timings: dict |
             f"camera {spec.name!r}: frame is {frame.width}x{frame.height}, the rig says {spec.width}x{spec.height}"
         )
     T = camera_pose(frame, spec)
-    pts, rgb, pix = deproject(
-        frame, rig.depth_range_m, box_roi(T, frame.intrinsics, rig.crop_min_m, rig.crop_max_m)
-    )
-    pts = to_base_frame(pts, T)
+    # The colour window is tested on the pixels whose rays can reach the crop box, before
+    # deprojecting: far fewer points to transform than every valid pixel.
+    v0, v1, u0, u1 = box_roi(T, frame.intrinsics, rig.crop_min_m, rig.crop_max_m) or (0, frame.height, 0, frame.width)
+    pixels = np.zeros((frame.height, frame.width), dtype=bool)
+    sub = frame.rgb[v0:v1, u0:u1].reshape(-1, 3)
+    pixels[v0:v1, u0:u1] = crop_hsv(sub, rig.hue_deg, rig.sat_min, rig.val_min).reshape(v1 - v0, u1 - u0)
+    counts = {"valid": int(frame.valid_depth().sum()), "hsv": int(pixels.sum())}
     t1 = time.perf_counter()
-    counts = {"valid": len(pts)}
+    pts, _, pix = deproject(frame, rig.depth_range_m, pixels)
+    pts = to_base_frame(pts, T)
+    tb = time.perf_counter()
     keep = crop_box(pts, rig.crop_min_m, rig.crop_max_m)
-    pts, rgb, pix = pts[keep], rgb[keep], pix[keep]
-    counts["box"] = len(pts)
-    keep = crop_hsv(rgb, rig.hue_deg, rig.sat_min, rig.val_min)
     pts, pix = pts[keep], pix[keep]
-    counts["hsv"] = len(pts)
+    counts["box"] = len(pts)
     t2 = time.perf_counter()
+    keep = voxel_thin(pts, rig.voxel_m, np.random.default_rng(seed))
+    pts, pix = pts[keep], pix[keep]
+    counts["voxel"] = len(pts)
     keep = remove_outliers(pts, rig.outlier_neighbors, rig.outlier_std)
     pts, pix = pts[keep], pix[keep]
     counts["outliers"] = len(pts)
     t3 = time.perf_counter()
-    for name, dt in (("deproject", t1 - t0), ("crop", t2 - t1), ("outliers", t3 - t2)):
+    for name, dt in (("crop", t1 - t0 + t2 - tb), ("deproject", tb - t1), ("outliers", t3 - t2)):
         timings[name] = timings.get(name, 0.0) + dt
     return CameraCloud(spec.name, pts, pix, T[:3, 3].copy(), counts)
 
@@ -383,7 +426,7 @@ def fuse_detailed(frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS,
         if frame.camera in seen:
             raise ValueError(f"camera {frame.camera!r}: more than one frame in one observation")
         seen.add(frame.camera)
-        cc = camera_cloud(frame, spec, rig, timings)
+        cc = camera_cloud(frame, spec, rig, timings, seed=[seed, rig.cameras.index(spec)])
         if cc.counts["valid"] == 0:
             warn(
                 f"camera {spec.name!r}: no valid depth (every pixel is 0, NaN or out of range); it adds nothing"

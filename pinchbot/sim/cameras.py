@@ -141,6 +141,8 @@ class SimCameras:
         self._rays_cam = {s.name: _pixel_rays(s) for s in rig.cameras}
         self.last_truth: dict = {}
         self._static_cache: dict = {}
+        self._banks: dict = {}
+        self._bank_rng = np.random.default_rng([seed, 2])
 
     def true_pose(self, spec: CameraSpec, T_base_ee: np.ndarray) -> np.ndarray:
         """The camera's actual camera-to-base pose (nominal pose times its drawn error)."""
@@ -207,10 +209,22 @@ class SimCameras:
         shape = (spec.height, spec.width)
         rgb = img["rgb"]
         if n.rgb_sigma > 0:
-            rgb = rgb + rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(n.rgb_sigma)
-        rgb = np.clip(rgb + 0.5, 0, 255).astype(np.uint8).reshape(*shape, 3)
+            rgb += self._draw("normal", rgb.size, rng).reshape(rgb.shape) * np.float32(n.rgb_sigma)
+        rgb += np.float32(0.5)
+        rgb = np.clip(rgb, 0, 255, out=rgb).astype(np.uint8).reshape(*shape, 3)
         depth = self._corrupt(img["depth"].reshape(shape), img["cos"].reshape(shape), rng)
         return rgb, depth.astype(np.float32)
+
+    def _draw(self, kind: str, n: int, rng) -> np.ndarray:
+        """``n`` float32 standard-normal or uniform [0, 1) numbers: a slice at a random (seeded) offset
+        of a bank drawn once. Independent within an image, and ~10x cheaper than fresh draws."""
+        bank = self._banks.get(kind)
+        if bank is None or len(bank) < 2 * n:
+            size = max(4 * n, 1 << 21)
+            bank = self._bank_rng.standard_normal(size, np.float32) if kind == "normal" else self._bank_rng.random(size, np.float32)
+            self._banks[kind] = bank
+        off = int(rng.integers(0, len(bank) - n))
+        return bank[off : off + n]
 
     def _corrupt(self, depth: np.ndarray, cos_inc: np.ndarray, rng) -> np.ndarray:
         """Apply the noise model to a clean depth image (H, W) [m] (0 = no hit)."""
@@ -220,12 +234,11 @@ class SimCameras:
         out = depth
         if n.subpixel > 0:
             sigma = depth * depth * f32(n.subpixel / (n.depth_fx_px * n.baseline_m))
-            out = depth + rng.standard_normal(depth.shape, dtype=f32) * sigma
+            out = depth + self._draw("normal", depth.size, rng).reshape(depth.shape) * sigma
         # Grazing incidence: dropout rising linearly between the two angles (cosines, decreasing).
         c0, c1 = np.cos(np.deg2rad([n.grazing_start_deg, n.grazing_end_deg])).astype(f32)
         p_drop = np.clip((c0 - cos_inc) / (c0 - c1), f32(n.dropout_p), f32(1.0))
-        u = rng.random(depth.shape, dtype=f32)
-        drop = u < p_drop
+        drop = self._draw("uniform", depth.size, rng).reshape(depth.shape) < p_drop
         # Edges: a jump to any 4-neighbour (no hit counts as far away).
         far = np.where(hit, depth, f32(10.0))
         pad = np.pad(far, 1, mode="edge")
