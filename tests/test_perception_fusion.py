@@ -72,9 +72,16 @@ def test_wrist_camera_covers_the_inside_of_the_bowl_that_the_side_cameras_miss(s
         return float((cKDTree(points).query(inside)[0] < 0.003).mean())
 
     side = np.concatenate([fusion.clouds[c.name].points_m for c in RIG.fixed])
-    fused_cover, side_cover = covered(fusion.cloud.astype(float)), covered(side)
+    seen = np.concatenate([c.points_m for c in fusion.clouds.values()])
+    fused_cover, side_cover = covered(seen), covered(side)
     assert side_cover < 0.35, f"side cameras alone cover {side_cover:.0%} of the inside"
-    assert fused_cover > 0.55 and fused_cover > side_cover + 0.3, (fused_cover, side_cover)
+    assert fused_cover > 0.6 and fused_cover > side_cover + 0.35, (fused_cover, side_cover)
+
+    # The 2048 points keep the inside: at least half as many fall there as in an oracle observation.
+    def share_inside(cloud):
+        return float((cKDTree(inside).query(cloud)[0] < 0.002).mean())
+
+    assert share_inside(fusion.cloud) > 0.5 * share_inside(world.sample_surface(2048, seed=8))
 
 
 @pytest.mark.parametrize(

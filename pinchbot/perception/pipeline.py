@@ -364,7 +364,10 @@ def camera_cloud(
     pixels = np.zeros((frame.height, frame.width), dtype=bool)
     sub = frame.rgb[v0:v1, u0:u1].reshape(-1, 3)
     pixels[v0:v1, u0:u1] = crop_hsv(sub, rig.hue_deg, rig.sat_min, rig.val_min).reshape(v1 - v0, u1 - u0)
-    counts = {"valid": int(frame.valid_depth().sum()), "hsv": int(pixels.sum())}
+    near, far = rig.depth_range_m
+    with np.errstate(invalid="ignore"):
+        n_valid = int(np.count_nonzero((frame.depth_m > max(near, 0.0)) & (frame.depth_m < far)))
+    counts = {"valid": n_valid, "hsv": int(pixels.sum())}
     t1 = time.perf_counter()
     pts, _, pix = deproject(frame, rig.depth_range_m, pixels)
     pts = to_base_frame(pts, T)
@@ -429,7 +432,7 @@ def fuse_detailed(frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS,
         cc = camera_cloud(frame, spec, rig, timings, seed=[seed, rig.cameras.index(spec)])
         if cc.counts["valid"] == 0:
             warn(
-                f"camera {spec.name!r}: no valid depth (every pixel is 0, NaN or out of range); it adds nothing"
+                f"camera {spec.name!r}: no valid depth (every pixel is 0, NaN or outside the depth range); it adds nothing"
             )
         elif len(cc.points_m) == 0:
             warn(
