@@ -76,7 +76,7 @@ crop_min_m: [0.545, -0.0904, 0.097]
 crop_max_m: [0.715, 0.0796, 0.235]
 hue_deg: [0.0, 45.0]
 sat_min: 0.3
-val_min: 0.1
+val_min: 0.18
 depth_range_m: [0.15, 1.5]
 outlier_neighbors: 16
 outlier_std: 2.5

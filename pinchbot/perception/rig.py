@@ -88,7 +88,8 @@ class Rig:
 
     crop_min_m / crop_max_m: the position box that holds the clay (above the stage top).
     hue_deg: (low, high) hue window of the clay [deg]; low > high wraps through 0 (red).
-    sat_min / val_min: minimum HSV saturation and value (0-1) of a clay pixel.
+    sat_min / val_min: minimum HSV saturation and value (0-1) of a clay pixel (dark pixels have no
+        reliable hue: a little noise on a near-black finger gives any hue at high saturation).
     depth_range_m: depths outside (near, far) are ignored [m].
     outlier_neighbors / outlier_std: statistical outlier removal (Open3D): a point whose mean
         distance to its ``outlier_neighbors`` nearest points exceeds the mean by ``outlier_std`` std
@@ -112,7 +113,7 @@ class Rig:
     )
     hue_deg: tuple[float, float] = (0.0, 45.0)
     sat_min: float = 0.30
-    val_min: float = 0.10
+    val_min: float = 0.18
     depth_range_m: tuple[float, float] = (0.15, 1.5)
     outlier_neighbors: int = 16
     outlier_std: float = 2.5
