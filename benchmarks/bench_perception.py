@@ -66,13 +66,17 @@ def main() -> None:
                 total[s].append(fusion.timings_s.get(s, 0.0))
             total["camera"].append(t_all)
         n = sum(len(c.points_m) for c in fusion.clouds.values())
-        rows.append(f"  {name:<18} {n:>6} clay points, camera obs {np.median(total['camera'][-args.repeats:]) * 1e3:6.1f} ms")
+        rows.append(
+            f"  {name:<18} {n:>6} clay points, camera obs {np.median(total['camera'][-args.repeats :]) * 1e3:6.1f} ms"
+        )
     med = {k: float(np.median(v)) * 1e3 for k, v in total.items()}
     pinch_ms = float(np.median(pinch_s)) * 1e3
     print(f"perception benchmark: {len(states)} clay states x {args.repeats} observations, 5 cameras 640x480")
     print("\n".join(rows))
     print("per stage (median ms): " + ", ".join(f"{s} {med[s]:.1f}" for s in STAGES))
-    print(f"camera observation: {med['camera']:.1f} ms (target <= 250 ms)   oracle observation: {med['oracle']:.1f} ms")
+    print(
+        f"camera observation: {med['camera']:.1f} ms (target <= 250 ms)   oracle observation: {med['oracle']:.1f} ms"
+    )
     print(f"camera / oracle observation: {med['camera'] / med['oracle']:.1f}x")
     step_oracle, step_camera = pinch_ms + med["oracle"], pinch_ms + med["camera"]
     print(

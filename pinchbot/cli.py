@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES = (
     "pinchbot.demo",
     "pinchbot.sim.cli",
+    "pinchbot.perception.cli",
     "pinchbot.data.cli",
     "pinchbot.models.cli",
     "pinchbot.policy.cli",

@@ -50,8 +50,14 @@ def _write(tmp_path, data):
     [
         (lambda d: d["cameras"][2].pop("fx"), r"camera 2 \('fixed_2'\): missing key\(s\) \['fx'\]"),
         (lambda d: d["cameras"][4].pop("T_ee_cam"), r"'wrist'.*needs T_ee_cam"),
-        (lambda d: d["cameras"][1].update(T_base_cam=[[1, 0], [0, 1]]), r"'fixed_1'.*T_base_cam must be a finite 4x4"),
-        (lambda d: d["cameras"][1].update(T_base_cam=(2 * np.eye(4)).tolist()), r"'fixed_1'.*not a rigid transform"),
+        (
+            lambda d: d["cameras"][1].update(T_base_cam=[[1, 0], [0, 1]]),
+            r"'fixed_1'.*T_base_cam must be a finite 4x4",
+        ),
+        (
+            lambda d: d["cameras"][1].update(T_base_cam=(2 * np.eye(4)).tolist()),
+            r"'fixed_1'.*not a rigid transform",
+        ),
         (lambda d: d["cameras"][0].update(mount="ceiling"), r"'fixed_0'.*mount must be"),
         (lambda d: d["cameras"][0].update(fov=60), r"'fixed_0'.*unknown key\(s\) \['fov'\]"),
         (lambda d: d["cameras"][3].update(name="fixed_0"), r"camera names must be unique"),
@@ -98,7 +104,9 @@ def test_zero_or_nan_depth_is_missing_and_a_blind_camera_warns(frames, missing):
     shots[3] = CameraFrame("fixed_3", shots[3].rgb, np.full_like(depth, missing), shots[3].intrinsics)
     with pytest.warns(PerceptionWarning, match="camera 'fixed_3': no valid depth"):
         assert fuse(shots, RIG).shape == (2048, 3)
-    blind = [CameraFrame(f.camera, f.rgb, np.full_like(depth, missing), f.intrinsics, f.T_base_ee) for f in frames]
+    blind = [
+        CameraFrame(f.camera, f.rgb, np.full_like(depth, missing), f.intrinsics, f.T_base_ee) for f in frames
+    ]
     with pytest.warns(PerceptionWarning), pytest.raises(ValueError, match="no camera saw any clay"):
         fuse(blind, RIG)
 

@@ -15,7 +15,9 @@ Layout (zarr format 2, so DP / DP3 readers open it; R = sum over episodes of T_k
     meta/source_code   (E,)      uint8    index into attrs["source_codes"] ("sim", "real")
 
 Root attributes: ``format``, ``version``, ``frames`` / ``units`` (text), ``n_points``,
-``episode_info`` (each episode's ``info`` dict, JSON) and ``complete``. Keeping one row per state
+``episode_info`` (each episode's ``info`` dict, JSON), ``observation`` (how the clouds were
+observed: "oracle" samples of the true surface or the "cameras" pipeline; absent = "oracle") and
+``complete``. Keeping one row per state
 keeps a single ``episode_ends`` meaningful for clouds and actions alike; DP-style loaders that ignore
 ``action_valid`` see the final state paired with a repeat of the last action (their own padding rule).
 
@@ -280,6 +282,7 @@ class EpisodeStore:
                 f"{self.path}: meta/episode_ends is not increasing by >= 2 rows per episode"
             )
         self.attrs = attrs
+        self.observation = str(attrs.get("observation", "oracle"))
         self._source_codes = tuple(attrs.get("source_codes", SOURCE_CODES))
         self._cache: dict[str, np.ndarray] = {}
 
@@ -333,6 +336,7 @@ class EpisodeStore:
             "episodes": len(self),
             "actions": int(lengths.sum()),
             "n_points": int(self.attrs.get("n_points", self._arrays["point_cloud"].shape[1])),
+            "observation": self.observation,
             "length_min": int(lengths.min()),
             "length_mean": float(lengths.mean()),
             "length_max": int(lengths.max()),

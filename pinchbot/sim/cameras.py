@@ -221,7 +221,11 @@ class SimCameras:
         bank = self._banks.get(kind)
         if bank is None or len(bank) < 2 * n:
             size = max(4 * n, 1 << 21)
-            bank = self._bank_rng.standard_normal(size, np.float32) if kind == "normal" else self._bank_rng.random(size, np.float32)
+            bank = (
+                self._bank_rng.standard_normal(size, np.float32)
+                if kind == "normal"
+                else self._bank_rng.random(size, np.float32)
+            )
             self._banks[kind] = bank
         off = int(rng.integers(0, len(bank) - n))
         return bank[off : off + n]
@@ -365,4 +369,61 @@ def surface_distance_m(world, points_m: np.ndarray) -> np.ndarray:
     scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
     return (
         scene.compute_distance(o3d.core.Tensor(np.asarray(points_m, np.float32))).numpy().astype(np.float64)
+    )
+
+
+def episode_frames(
+    episode, rig: Rig, noise: NoiseModel | None = None, seed: int | None = None, max_steps=None
+):
+    """Yield (frames, pinch_pose) for every state of ``episode``: its actions replayed from the same
+    cylinder (the simulator is deterministic), each state seen by ``SimCameras`` from the observation
+    pose (capture seeded by ``(seed, t)``); pinch_pose is the 4x4 tool pose of the action taken from
+    that state (None for the final state). ``seed`` defaults to the episode's seed."""
+    from pinchbot.frames import pose_matrix
+    from pinchbot.sim.gripper import ToolPose
+    from pinchbot.sim.world import ClayWorld
+
+    seed = max(episode.seed if seed is None else seed, 0)
+    cams = SimCameras(rig, noise=noise, seed=seed)
+    world = ClayWorld(seed=seed)
+    world.reset(episode.initial_height_m, seed=seed)
+    n = episode.length + 1 if max_steps is None else min(episode.length + 1, max_steps)
+    for t in range(n):
+        frames = cams.capture(world, seed=observation_seed(seed, t))
+        pose = None
+        if t < episode.length:
+            tool = ToolPose.from_action(episode.actions[t])
+            pose = pose_matrix(tool.position_m, tool.rotation)
+        yield frames, pose
+        if t < episode.length:
+            world.pinch(episode.actions[t])
+
+
+def observation_seed(seed: int, t: int) -> int:
+    """The capture / fusion seed of observation ``t`` of a run seeded ``seed``."""
+    return int(np.random.default_rng([seed, t]).integers(2**31))
+
+
+def observe_episode(
+    episode, rig: Rig, noise: NoiseModel | None = None, seed: int | None = None, n_points=None
+):
+    """The episode as the camera rig sees it (see :func:`episode_frames`): a new Episode with the same
+    actions and meta, the fused camera clouds, and ``info["observation"] = "cameras"``."""
+    from pinchbot.data.episode import Episode
+    from pinchbot.perception.pipeline import fuse
+
+    seed = max(episode.seed if seed is None else seed, 0)
+    n_points = episode.clouds.shape[1] if n_points is None else n_points
+    clouds = [
+        fuse(frames, rig, n_points, seed=observation_seed(seed, t))
+        for t, (frames, _) in enumerate(episode_frames(episode, rig, noise, seed))
+    ]
+    return Episode(
+        clouds=np.stack(clouds),
+        actions=episode.actions,
+        initial_height_m=episode.initial_height_m,
+        goal_diameter_m=episode.goal_diameter_m,
+        seed=episode.seed,
+        source=episode.source,
+        info={**episode.info, "observation": "cameras"},
     )

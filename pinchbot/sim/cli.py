@@ -29,6 +29,14 @@ def register(sub) -> None:
     p.add_argument("--heights", help="initial cylinder heights in cm, comma-separated (default: uniform 5-8)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing store")
+    p.add_argument(
+        "--observation",
+        choices=("oracle", "cameras"),
+        default="oracle",
+        help="store samples of the true clay surface (oracle, default) or what the five simulated RGB-D "
+        "cameras see, fused (cameras; same actions, ~10x slower)",
+    )
+    p.add_argument("--rig", help="camera rig file for --observation cameras (default: the packaged rig)")
     p.set_defaults(func=_collect)
 
     r = sub.add_parser(
@@ -59,8 +67,10 @@ def _collect(args) -> int:
         _floats_cm(args.heights),
         workers=args.workers,
         overwrite=args.overwrite,
+        observation=args.observation,
+        rig=args.rig,
     )
-    print(f"wrote {args.episodes} episodes to {path}")
+    print(f"wrote {args.episodes} episodes ({args.observation} observations) to {path}")
     return 0
 
 

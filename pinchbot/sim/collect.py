@@ -22,9 +22,18 @@ def plan_episodes(n: int, seed: int, diameters_m=None, heights_m=None) -> list[t
     return plan
 
 
+OBSERVATIONS = ("oracle", "cameras")
+
+
 def _run(job):
-    height, diameter, seed = job
-    return demonstrate(height, diameter, seed)
+    height, diameter, seed, rig = job
+    ep = demonstrate(height, diameter, seed)
+    if rig is None:
+        return ep
+    from pinchbot.sim.cameras import observe_episode
+
+    # The demonstrator sees the true clay (as a person does); the stored states are what the rig sees.
+    return observe_episode(ep, rig)
 
 
 def collect_demonstrations(
@@ -36,21 +45,40 @@ def collect_demonstrations(
     workers: int = 1,
     overwrite: bool = False,
     progress: bool = True,
+    observation: str = "oracle",
+    rig=None,
 ) -> Path:
-    """Run ``n`` demonstrations and write them atomically to the zarr store ``out``."""
+    """Run ``n`` demonstrations and write them atomically to the zarr store ``out``.
+
+    observation: "oracle" stores samples of the true clay surface; "cameras" stores what the camera
+    rig (``rig``: a Rig, a rig file path or None for the default rig) sees of the same states
+    (same actions). The store's ``observation`` attribute records which."""
     from tqdm import tqdm
 
     from pinchbot.data.store import EpisodeStoreWriter
 
-    jobs = plan_episodes(n, seed, diameters_m, heights_m)
-    for h, d, _ in jobs:
+    if observation not in OBSERVATIONS:
+        raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+    rig_obj = None
+    if observation == "cameras":
+        from pinchbot.perception.rig import Rig, default_rig, load_rig, rig_to_dict
+
+        rig_obj = rig if isinstance(rig, Rig) else (default_rig() if rig is None else load_rig(rig))
+    jobs = [(h, d, s, rig_obj) for h, d, s in plan_episodes(n, seed, diameters_m, heights_m)]
+    for h, d, _, _ in jobs:
         if not (
             HEIGHT_RANGE_M[0] <= h <= HEIGHT_RANGE_M[1] and DIAMETER_RANGE_M[0] <= d <= DIAMETER_RANGE_M[1]
         ):
             raise ValueError(
                 f"heights must be in 5-8 cm and diameters in 7-12 cm, got {h * 100:.1f} / {d * 100:.1f} cm"
             )
-    attrs = {"collected_by": "pinchbot collect (scripted demonstrator)", "collect_seed": seed}
+    attrs = {
+        "collected_by": "pinchbot collect (scripted demonstrator)",
+        "collect_seed": seed,
+        "observation": observation,
+    }
+    if rig_obj is not None:
+        attrs["rig"] = rig_to_dict(rig_obj)
     writer = EpisodeStoreWriter(out, attrs=attrs, overwrite=overwrite)
     bar = tqdm(total=n, desc="demonstrations", unit="ep", disable=not progress)
     try:

@@ -10,6 +10,14 @@ Observation dict:
 * ``agent_pos`` (8,) float32: the previous executed action (``HOME_ACTION`` before the first);
 * ``goal`` (2048, 3) float32 [m]: the goal bowl.
 
+``observation`` picks what ``point_cloud`` (and the reward) is computed from:
+
+* ``"oracle"`` (default): 2048 area-uniform samples of the exact clay surface;
+* ``"cameras"``: what the five-camera rig sees (``pinchbot.sim.cameras.SimCameras`` renders the
+  D415-like RGB-D frames of ``rig``, ``pinchbot.perception.pipeline.fuse`` fuses them), from the
+  observation pose; ``info["cd_true_mm"]`` then also gives the Chamfer distance of the true surface
+  (an oracle sample) to the goal.
+
 The episode terminates when the executed action's gamma exceeds ``gamma_threshold`` (0.95) and
 is truncated after ``max_steps`` (100) actions. Reward: minus the Chamfer distance to the goal [mm].
 
@@ -28,12 +36,16 @@ from gymnasium import spaces
 
 from pinchbot.frames import HOME_ACTION, N_POINTS, WORKSPACE_HIGH, WORKSPACE_LOW
 from pinchbot.metrics import chamfer_mm
+from pinchbot.perception.pipeline import fuse
+from pinchbot.perception.rig import Rig, default_rig
+from pinchbot.sim.cameras import NoiseModel, SimCameras, observation_seed
 from pinchbot.sim.world import ClayWorld, SimConfig, validate_action
 from pinchbot.utils.io import validate_cloud
 
 DEFAULT_HEIGHT_M = 0.06
 DEFAULT_GOAL_DIAMETER_M = 0.10
 GOAL_HEIGHT_M = 0.06
+OBSERVATIONS = ("oracle", "cameras")
 
 
 @lru_cache(maxsize=64)
@@ -58,7 +70,18 @@ class PinchPotEnv(gym.Env):
         max_steps: int = 100,
         gamma_threshold: float = 0.95,
         render_mode: str | None = None,
+        observation: str = "oracle",
+        rig: Rig | None = None,
+        camera_noise: NoiseModel | None = None,
+        camera_seed: int = 0,
     ):
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+        self.observation = observation
+        self.cameras = None
+        if observation == "cameras":
+            self.rig = rig or default_rig()
+            self.cameras = SimCameras(self.rig, noise=camera_noise, seed=camera_seed)
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
         if render_mode not in (None, "rgb_array"):
@@ -111,8 +134,15 @@ class PinchPotEnv(gym.Env):
         self._goal = np.asarray(goal, dtype=np.float32)
         self._prev = HOME_ACTION.copy()
         self._steps = 0
-        self._cloud = self.world.sample_surface(self.n_points)
-        return self._obs(), {"height_m": height, "n_actions": 0, "torn": False}
+        if self.cameras is not None:  # (oracle mode leaves the env's random stream as it was)
+            self._obs_seed = int(self.np_random.integers(2**31))
+        self._cloud = self._observe()
+        return self._obs(), {
+            "height_m": height,
+            "n_actions": 0,
+            "torn": False,
+            "observation": self.observation,
+        }
 
     def step(self, action):
         if self._goal is None:
@@ -124,12 +154,25 @@ class PinchPotEnv(gym.Env):
         gamma = float(np.clip(a[7], -1.0, 1.0))
         self._prev = np.concatenate([info.pop("executed_action")[:7], [gamma]]).astype(np.float32)
         self._steps += 1
-        self._cloud = self.world.sample_surface(self.n_points)
+        self._cloud = self._observe()
         cd = chamfer_mm(self._cloud, self._goal)
-        info.update(n_actions=self._steps, cd_mm=cd, gamma_clipped=gamma != a[7])
+        info.update(
+            n_actions=self._steps, cd_mm=cd, gamma_clipped=gamma != a[7], observation=self.observation
+        )
+        if self.cameras is not None:
+            info["cd_true_mm"] = chamfer_mm(
+                self.world.sample_surface(self.n_points, seed=self._steps), self._goal
+            )
         terminated = bool(a[7] > self.gamma_threshold)
         truncated = bool(not terminated and self._steps >= self.max_steps)
         return self._obs(), -cd, terminated, truncated, info
+
+    def _observe(self) -> np.ndarray:
+        """The clay cloud (n_points, 3) float32 [m] as this env observes it (oracle or cameras)."""
+        if self.cameras is None:
+            return self.world.sample_surface(self.n_points)
+        seed = observation_seed(self._obs_seed, self._steps)
+        return fuse(self.cameras.capture(self.world, seed=seed), self.rig, self.n_points, seed=seed)
 
     def _obs(self) -> dict:
         return {

@@ -1,0 +1,43 @@
+"""Camera observations in PinchPot-v0 and in collected demonstrations."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import pinchbot  # noqa: F401  (registers PinchPot-v0)
+from pinchbot.cli import main
+from pinchbot.data.store import EpisodeStore
+from pinchbot.metrics import chamfer_mm
+from pinchbot.sim.cameras import surface_distance_m
+from pinchbot.sim.demonstrator import demonstrate
+
+
+def test_env_observes_through_the_cameras_and_reports_both_distances():
+    env = gym.make("PinchPot-v0", observation="cameras").unwrapped
+    goal = demonstrate(0.06, 0.08, seed=1).clouds[-1]
+    obs, info = env.reset(seed=3, options={"goal_cloud": goal})
+    assert info["observation"] == "cameras" and obs["point_cloud"].shape == (2048, 3)
+    assert surface_distance_m(env.world, obs["point_cloud"]).mean() < 0.002
+    action = np.array([0.655, -0.005, 0.105, 0.0, 0.0, 90.0, 0.012, -1.0])
+    obs2, reward, _, _, info = env.step(action)
+    assert info["observation"] == "cameras" and abs(info["cd_true_mm"] - info["cd_mm"]) < 2.0
+    assert reward == -info["cd_mm"]
+    again = gym.make("PinchPot-v0", observation="cameras").unwrapped
+    first, _ = again.reset(seed=3, options={"goal_cloud": goal})
+    np.testing.assert_array_equal(first["point_cloud"], obs["point_cloud"])  # same seed, same observation
+
+
+@pytest.mark.slow
+def test_collect_with_camera_observations_records_it_and_keeps_the_actions(tmp_path, capsys):
+    out = tmp_path / "cams.zarr"
+    assert main(["collect", "--episodes", "1", "--diameters", "7", "--heights", "8", "--seed", "4",
+                 "--observation", "cameras", "--out", str(out)]) == 0  # fmt: skip
+    assert "cameras observations" in capsys.readouterr().out
+    store = EpisodeStore(out)
+    assert store.observation == "cameras" and store.summary()["observation"] == "cameras"
+    ep, oracle = store.episode(0), demonstrate(0.08, 0.07, seed=4)
+    np.testing.assert_array_equal(ep.actions, oracle.actions)
+    assert ep.info["observation"] == "cameras"
+    assert not np.array_equal(ep.clouds, oracle.clouds)
+    # Camera clouds of the same states: about as close to the oracle ones as two oracle samplings (~4 mm).
+    assert chamfer_mm(ep.clouds[-1], oracle.clouds[-1]) < 6.0
