@@ -9,7 +9,10 @@ interleaved in one process so machine load hits all alike:
 * one pinch of the simulator, to put both in the cost of a demonstration step.
 
 Target (issue 14): <= 250 ms per camera observation on the 2-core machine, so that a camera-observed
-demonstration costs at most twice an oracle one. The machine is shared: read the ratios, and repeat.
+demonstration costs at most twice an oracle one. The machine is shared: wall times grow with the
+load, so the process CPU time of an observation is printed too (close to the wall time the same
+work takes on an idle machine; Open3D's ray casting may use both cores, which counts twice), and the
+ratios to the oracle observation measured in between.
 
 Run: .venv/bin/python benchmarks/bench_perception.py [--repeats 5]
 """
@@ -47,27 +50,30 @@ def main() -> None:
             states.append((f"after {k} pinches", world.get_state()))
     cams = SimCameras(rig, seed=0)
     cams.capture(world)  # warm-up: the static stage renders are cached per camera pose
-    rows, total = [], {s: [] for s in (*STAGES, "oracle", "camera")}
+    rows, total = [], {s: [] for s in (*STAGES, "oracle", "camera", "camera_cpu", "oracle_cpu")}
     for name, state in states:
         world.set_state(state)
         for r in range(args.repeats):
             world._mesh = None  # the mesh is rebuilt after every pinch; time that in both
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             world.sample_surface(2048, seed=r)
             total["oracle"].append(time.perf_counter() - t)
+            total["oracle_cpu"].append(time.process_time() - c)
             world._mesh = None
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             frames = cams.capture(world)
             t_render = time.perf_counter() - t
             fusion = fuse_detailed(frames, rig, seed=r)
             t_all = time.perf_counter() - t
+            total["camera_cpu"].append(time.process_time() - c)
             total["render"].append(t_render)
             for s in STAGES[1:]:
                 total[s].append(fusion.timings_s.get(s, 0.0))
             total["camera"].append(t_all)
         n = sum(len(c.points_m) for c in fusion.clouds.values())
         rows.append(
-            f"  {name:<18} {n:>6} clay points, camera obs {np.median(total['camera'][-args.repeats :]) * 1e3:6.1f} ms"
+            f"  {name:<18} {n:>6} clay points, "
+            f"camera obs {np.median(total['camera'][-args.repeats :]) * 1e3:6.1f} ms"
         )
     med = {k: float(np.median(v)) * 1e3 for k, v in total.items()}
     pinch_ms = float(np.median(pinch_s)) * 1e3
@@ -75,8 +81,10 @@ def main() -> None:
     print("\n".join(rows))
     print("per stage (median ms): " + ", ".join(f"{s} {med[s]:.1f}" for s in STAGES))
     print(
-        f"camera observation: {med['camera']:.1f} ms (target <= 250 ms)   oracle observation: {med['oracle']:.1f} ms"
+        f"camera observation: {med['camera']:.1f} ms (target <= 250 ms)   "
+        f"oracle observation: {med['oracle']:.1f} ms"
     )
+    print(f"CPU time per observation: camera {med['camera_cpu']:.1f} ms, oracle {med['oracle_cpu']:.1f} ms")
     print(f"camera / oracle observation: {med['camera'] / med['oracle']:.1f}x")
     step_oracle, step_camera = pinch_ms + med["oracle"], pinch_ms + med["camera"]
     print(

@@ -125,7 +125,8 @@ def calibrate_fixed_camera(
             poses.append(T_base_board @ np.linalg.inv(found[0]))
     if not poses:
         raise ValueError(
-            f"the ChArUco board ({board.squares_x}x{board.squares_y}, {board.dictionary}) was found in none of the {len(images)} image(s)"
+            f"the ChArUco board ({board.squares_x}x{board.squares_y}, {board.dictionary}) was found in "
+            f"none of the {len(images)} image(s)"
         )
     return average_poses(poses), report
 

@@ -29,9 +29,10 @@ def register(sub) -> None:
     c = sub.add_parser(
         "calibrate",
         help="estimate a fixed camera's extrinsics from ChArUco board images; write them into the rig",
-        description="Detect a ChArUco board (OpenCV aruco) in images from one fixed camera, solve the board's "
-        "pose with the rig's intrinsics, and write T_base_cam = T_base_board @ inv(T_cam_board) into the rig "
-        "file. The board lies face up on the stage, centred, its x along the robot's x (see docs/perception.md).",
+        description="Detect a ChArUco board (OpenCV aruco) in images from one fixed camera, solve the "
+        "board's pose with the rig's intrinsics, and write T_base_cam = T_base_board @ inv(T_cam_board) into "
+        "the rig file. The board lies face up on the stage, centred, its x along the robot's x "
+        "(see docs/perception.md).",
     )
     c.add_argument("images", nargs="+", help="images (PNG/JPG) of the board from this camera")
     c.add_argument("--rig", required=True, help="rig file to update")
@@ -42,14 +43,15 @@ def register(sub) -> None:
     c.add_argument("--marker-mm", type=float, default=22.0, help="marker size [mm] (default 22)")
     c.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary (default DICT_5X5_100)")
     c.add_argument("--board-lift-mm", type=float, default=0.0, help="board surface above the stage top [mm]")
-    c.set_defaults(func=_calibrate)
+    c.set_defaults(func=_needs_extra(_calibrate))
 
     v = sub.add_parser(
         "view",
         help="Rerun recording (.rrd) of an episode's or a recording's camera images and clouds",
-        description="Write a Rerun file (open it with `rerun FILE.rrd`) with the five camera images, the per-camera "
-        "and fused clouds and the gripper's pinch pose over time, for a recorded-frames folder or episode K of an "
-        "episode store (its states re-simulated and seen by the simulated cameras); --png keeps PNG renders.",
+        description="Write a Rerun file (open it with `rerun FILE.rrd`) with the five camera images, the "
+        "per-camera and fused clouds and the gripper's pinch pose over time, for a recorded-frames folder or "
+        "episode K of an episode store (its states re-simulated and seen by the simulated cameras); "
+        "--png keeps PNG renders.",
     )
     v.add_argument("source", help="recorded-frames folder or episode store (.zarr)")
     v.add_argument("--out", required=True, help="output .rrd file")
@@ -58,7 +60,7 @@ def register(sub) -> None:
     v.add_argument("--png", help="also write one PNG per observation into this folder")
     v.add_argument("--frames-out", help="also save the simulated frames as a recorded-frames folder")
     v.add_argument("--max-steps", type=int, help="only the first N observations")
-    v.set_defaults(func=_view)
+    v.set_defaults(func=_needs_extra(_view))
 
 
 def _fuse_quietly(frames, rig, n_points=2048, seed=0):
@@ -102,6 +104,18 @@ def _write_cloud(cloud, path: Path) -> None:
         os.replace(tmp, path)
     else:
         raise ValueError(f"{path}: --out must end in .ply or .npy")
+
+
+def _needs_extra(fn):
+    """Run a command; a missing optional extra becomes one clear error line (exit 2), not a traceback."""
+
+    def run(args):
+        try:
+            return fn(args)
+        except ImportError as e:
+            raise ValueError(str(e)) from None
+
+    return run
 
 
 def _load_image(path):
@@ -153,7 +167,8 @@ def _calibrate(args) -> int:
     spec = rig.camera(args.camera)
     if spec.mount != "fixed":
         raise ValueError(
-            f"camera {spec.name!r} is a wrist camera; calibrate takes a fixed camera (hand-eye is not covered)"
+            f"camera {spec.name!r} is a wrist camera; calibrate takes a fixed camera "
+            "(hand-eye calibration is not covered)"
         )
     try:
         sx, sy = (int(v) for v in args.board.lower().split("x"))
@@ -164,7 +179,8 @@ def _calibrate(args) -> int:
     for p, img in zip(args.images, images):
         if img.shape[:2] != (spec.height, spec.width):
             raise ValueError(
-                f"{p}: image is {img.shape[1]}x{img.shape[0]}, camera {spec.name!r} is {spec.width}x{spec.height}"
+                f"{p}: image is {img.shape[1]}x{img.shape[0]}, "
+                f"camera {spec.name!r} is {spec.width}x{spec.height}"
             )
     T_new, report = calibrate_fixed_camera(
         images, spec.K, board, board_on_stage(board, args.board_lift_mm / 1000)
@@ -174,7 +190,8 @@ def _calibrate(args) -> int:
         print(f"{p}: {found}")
     E = np.linalg.inv(spec.T_base_cam) @ T_new
     print(
-        f"camera {spec.name!r}: moved {np.linalg.norm(E[:3, 3]) * 1000:.1f} mm, {rotation_angle_deg(E):.2f} deg from the old pose"
+        f"camera {spec.name!r}: moved {np.linalg.norm(E[:3, 3]) * 1000:.1f} mm, "
+        f"{rotation_angle_deg(E):.2f} deg from the old pose"
     )
     spec.T_base_cam = T_new
     out = save_rig(rig, args.out or args.rig)
@@ -225,7 +242,8 @@ def _view(args) -> int:
                     frames, fusion, Path(args.png) / f"observation_{k:03d}.png", f"observation {k}"
                 )
             print(
-                f"observation {k}: {len(fusion.cloud)} points, {np.mean([len(c.points_m) for c in fusion.clouds.values()]):.0f} per camera"
+                f"observation {k}: {len(fusion.cloud)} points, "
+                f"{np.mean([len(c.points_m) for c in fusion.clouds.values()]):.0f} per camera"
             )
     finally:
         path = log.close()

@@ -55,14 +55,15 @@ def icp_align_wrist(
     fixed_normals: np.ndarray,
     max_corr_m=(0.03, 0.01, 0.004),
     max_normal_deg: float = 60.0,
-    iterations: int = 15,
+    iterations: int = 10,
     max_points: int = 1500,
 ) -> IcpResult:
     """Point-to-plane ICP of the wrist cloud (N, 3) onto the fixed cameras' cloud (M, 3) [m], base frame.
 
     Coarse to fine over the correspondence distances ``max_corr_m``, with Huber weights, and a pair
     counts only when its normals (turned towards the cameras that saw them) agree within
-    ``max_normal_deg``; at most ``max_points`` wrist points are used. The wrist camera sees the inside of the bowl, the side cameras the outside,
+    ``max_normal_deg``; at most ``max_points`` wrist points are used. The wrist camera sees the
+    inside of the bowl, the side cameras the outside,
     and the two faces of a wall lie a wall's thickness apart with opposite normals, so without this
     check the inner wall would be pulled onto the outer one.
     """

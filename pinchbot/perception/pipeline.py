@@ -48,7 +48,7 @@ class PerceptionWarning(UserWarning):
 
 # ------------------------------------------------------------------------------------ stages
 def camera_pose(frame: CameraFrame, spec: CameraSpec) -> np.ndarray:
-    """4x4 camera-to-base pose of ``frame``: ``T_base_cam``, or ``T_base_ee @ T_ee_cam`` for a wrist camera."""
+    """4x4 camera-to-base pose of ``frame``: ``T_base_cam``, or ``T_base_ee @ T_ee_cam`` (wrist)."""
     if spec.mount == "fixed":
         return spec.T_base_cam
     if frame.T_base_ee is None:
@@ -251,7 +251,8 @@ def camera_cloud(
     t0 = time.perf_counter()
     if (frame.width, frame.height) != (spec.width, spec.height):
         raise ValueError(
-            f"camera {spec.name!r}: frame is {frame.width}x{frame.height}, the rig says {spec.width}x{spec.height}"
+            f"camera {spec.name!r}: frame is {frame.width}x{frame.height}, "
+            f"the rig says {spec.width}x{spec.height}"
         )
     T = camera_pose(frame, spec)
     # The colour window is tested on the pixels whose rays can reach the crop box, before
@@ -333,11 +334,13 @@ def fuse_detailed(frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS,
         cc = camera_cloud(frame, spec, rig, timings, seed=[seed, rig.cameras.index(spec)])
         if cc.counts["valid"] == 0:
             warn(
-                f"camera {spec.name!r}: no valid depth (every pixel is 0, NaN or outside the depth range); it adds nothing"
+                f"camera {spec.name!r}: no valid depth (every pixel is 0, NaN or outside the depth "
+                "range); it adds nothing"
             )
         elif len(cc.points_m) == 0:
             warn(
-                f"camera {spec.name!r}: sees no clay (no pixel in the crop box and colour window); it adds nothing"
+                f"camera {spec.name!r}: sees no clay (no pixel in the crop box and colour window); "
+                "it adds nothing"
             )
         clouds[spec.name] = cc
 
@@ -349,7 +352,8 @@ def fuse_detailed(frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS,
         w = clouds[wrist.name]
         if sum(len(f.points_m) for f in fixed) < MIN_ICP_POINTS or len(w.points_m) < MIN_ICP_POINTS:
             warn(
-                f"camera {wrist.name!r}: too few clay points for ICP; the wrist cloud stays at its end-effector pose"
+                f"camera {wrist.name!r}: too few clay points for ICP; the wrist cloud stays at its "
+                "end-effector pose"
             )
         else:
             wp, wn = _icp_input([w], 1.5 * rig.voxel_m)
@@ -357,7 +361,8 @@ def fuse_detailed(frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS,
             icp = icp_align_wrist(wp, fp, wn, fn, rig.icp_max_corr_m)
             if icp.shift_m > rig.icp_max_correction_m or icp.angle_deg > rig.icp_max_correction_deg:
                 warn(
-                    f"camera {wrist.name!r}: ICP correction of {icp.shift_m * 1000:.1f} mm / {icp.angle_deg:.1f} deg "
+                    f"camera {wrist.name!r}: ICP correction of {icp.shift_m * 1000:.1f} mm / "
+                    f"{icp.angle_deg:.1f} deg "
                     "exceeds the rig's limit; not applied"
                 )
                 icp = None

@@ -304,7 +304,7 @@ def default_rig() -> Rig:
 
 # ------------------------------------------------------------------------------ default geometry
 def look_at(eye_m, target_m, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Camera-to-base 4x4 of a camera at ``eye_m`` looking at ``target_m`` (OpenCV axes, image up ~ ``up``)."""
+    """Camera-to-base 4x4 of a camera at ``eye_m`` looking at ``target_m`` (OpenCV axes, image up ~ up)."""
     eye, target = np.asarray(eye_m, float), np.asarray(target_m, float)
     z = target - eye
     z /= np.linalg.norm(z)

@@ -121,7 +121,8 @@ def finger_boxes(T_base_ee: np.ndarray, gripper, gap_m: float) -> list[tuple[np.
 class SimCameras:
     """The rig's cameras in the simulator: ``capture(world, T_base_ee)`` -> one frame per camera.
 
-    noise: a :class:`NoiseModel` (default: the D415-like one; ``NoiseModel.perfect()`` for ideal cameras). seed: seeds the
+    noise: a :class:`NoiseModel` (default: the D415-like one; ``NoiseModel.perfect()`` for ideal
+    cameras). seed: seeds the
     pose errors (drawn here, once) and the per-capture noise (``capture(..., seed=...)`` reseeds it).
     """
 
@@ -204,7 +205,7 @@ class SimCameras:
         return self._static_cache[key]
 
     def _sensor(self, spec: CameraSpec, img: dict, rng) -> tuple[np.ndarray, np.ndarray]:
-        """Clean render (depth, incidence cosine, colour) -> noisy uint8 RGB (H, W, 3) and depth (H, W) [m]."""
+        """Clean render (depth, incidence cosine, colour) -> noisy RGB (H, W, 3) uint8, depth (H, W) [m]."""
         n = self.noise
         shape = (spec.height, spec.width)
         rgb = img["rgb"]
@@ -269,7 +270,7 @@ class SimCameras:
 
 
 class _Scene:
-    """Triangle meshes with labels in an Open3D ``RaycastingScene``; casts a camera's rays into a clean image."""
+    """Labelled triangle meshes in an Open3D ``RaycastingScene``; casts a camera's rays into a clean image."""
 
     def __init__(self, geometry):
         import open3d as o3d
