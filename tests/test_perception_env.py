@@ -6,9 +6,13 @@ import pytest
 
 import pinchbot  # noqa: F401  (registers PinchPot-v0)
 from pinchbot.cli import main
-from pinchbot.data.store import EpisodeStore
+from pinchbot.data.episode import Episode
+from pinchbot.data.store import EpisodeStore, write_episodes
 from pinchbot.metrics import chamfer_mm
-from pinchbot.sim.cameras import surface_distance_m
+from pinchbot.perception.pipeline import fuse
+from pinchbot.perception.recording import Recording
+from pinchbot.perception.rig import default_rig
+from pinchbot.sim.cameras import observation_seed, observe_episode, surface_distance_m
 from pinchbot.sim.demonstrator import demonstrate
 
 
@@ -41,3 +45,23 @@ def test_collect_with_camera_observations_records_it_and_keeps_the_actions(tmp_p
     assert not np.array_equal(ep.clouds, oracle.clouds)
     # Camera clouds of the same states: about as close to the oracle ones as two oracle samplings (~4 mm).
     assert chamfer_mm(ep.clouds[-1], oracle.clouds[-1]) < 6.0
+
+
+def test_raw_frames_of_an_episode_are_kept_and_replay_and_the_viewer_resimulates_it(tmp_path):
+    full = demonstrate(0.06, 0.09, seed=2)
+    ep = Episode(full.clouds[:4], full.actions[:3], 0.06, 0.09, seed=2)
+    seen = observe_episode(ep, default_rig(), frames_dir=tmp_path / "frames")
+    rec = Recording(tmp_path / "frames")
+    assert len(rec) == 4
+    # The stored frames replay to the camera clouds (to the 0.1 mm depth unit of the PNGs).
+    replayed = fuse(rec.frames(3), rec.rig, seed=observation_seed(2, 3))
+    assert chamfer_mm(replayed, seen.clouds[3]) < 0.5
+    store = write_episodes(tmp_path / "eps.zarr", [ep])
+    rrd = tmp_path / "ep.rrd"
+    assert (
+        main(
+            ["view", str(store), "--max-steps", "2", "--out", str(rrd), "--frames-out", str(tmp_path / "f2")]
+        )
+        == 0
+    )
+    assert rrd.stat().st_size > 100_000 and len(Recording(tmp_path / "f2")) == 2

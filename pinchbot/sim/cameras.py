@@ -406,19 +406,28 @@ def observation_seed(seed: int, t: int) -> int:
 
 
 def observe_episode(
-    episode, rig: Rig, noise: NoiseModel | None = None, seed: int | None = None, n_points=None
+    episode,
+    rig: Rig,
+    noise: NoiseModel | None = None,
+    seed: int | None = None,
+    n_points=None,
+    frames_dir=None,
 ):
     """The episode as the camera rig sees it (see :func:`episode_frames`): a new Episode with the same
-    actions and meta, the fused camera clouds, and ``info["observation"] = "cameras"``."""
+    actions and meta, the fused camera clouds, and ``info["observation"] = "cameras"``. With
+    ``frames_dir`` the raw RGB-D frames are kept there too (a recorded-frames folder, PNG-compressed)."""
     from pinchbot.data.episode import Episode
     from pinchbot.perception.pipeline import fuse
+    from pinchbot.perception.recording import FrameRecorder
 
     seed = max(episode.seed if seed is None else seed, 0)
     n_points = episode.clouds.shape[1] if n_points is None else n_points
-    clouds = [
-        fuse(frames, rig, n_points, seed=observation_seed(seed, t))
-        for t, (frames, _) in enumerate(episode_frames(episode, rig, noise, seed))
-    ]
+    recorder = None if frames_dir is None else FrameRecorder(frames_dir, rig, overwrite=True)
+    clouds = []
+    for t, (frames, _) in enumerate(episode_frames(episode, rig, noise, seed)):
+        clouds.append(fuse(frames, rig, n_points, seed=observation_seed(seed, t)))
+        if recorder is not None:
+            recorder.add(frames)
     return Episode(
         clouds=np.stack(clouds),
         actions=episode.actions,

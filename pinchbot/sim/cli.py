@@ -37,6 +37,11 @@ def register(sub) -> None:
         "cameras see, fused (cameras; same actions, ~10x slower)",
     )
     p.add_argument("--rig", help="camera rig file for --observation cameras (default: the packaged rig)")
+    p.add_argument(
+        "--frames-out",
+        help="with --observation cameras: also keep the raw RGB-D frames (PNG) in this folder, one "
+        "recorded-frames folder per episode (replay them with `pinchbot perceive`)",
+    )
     p.set_defaults(func=_collect)
 
     r = sub.add_parser(
@@ -69,6 +74,7 @@ def _collect(args) -> int:
         overwrite=args.overwrite,
         observation=args.observation,
         rig=args.rig,
+        frames_dir=args.frames_out,
     )
     print(f"wrote {args.episodes} episodes ({args.observation} observations) to {path}")
     return 0

@@ -26,14 +26,14 @@ OBSERVATIONS = ("oracle", "cameras")
 
 
 def _run(job):
-    height, diameter, seed, rig = job
+    height, diameter, seed, rig, frames_dir = job
     ep = demonstrate(height, diameter, seed)
     if rig is None:
         return ep
     from pinchbot.sim.cameras import observe_episode
 
     # The demonstrator sees the true clay (as a person does); the stored states are what the rig sees.
-    return observe_episode(ep, rig)
+    return observe_episode(ep, rig, frames_dir=frames_dir)
 
 
 def collect_demonstrations(
@@ -47,12 +47,14 @@ def collect_demonstrations(
     progress: bool = True,
     observation: str = "oracle",
     rig=None,
+    frames_dir=None,
 ) -> Path:
     """Run ``n`` demonstrations and write them atomically to the zarr store ``out``.
 
     observation: "oracle" stores samples of the true clay surface; "cameras" stores what the camera
     rig (``rig``: a Rig, a rig file path or None for the default rig) sees of the same states
-    (same actions). The store's ``observation`` attribute records which."""
+    (same actions). The store's ``observation`` attribute records which. With cameras, ``frames_dir``
+    keeps the raw RGB-D frames too: ``frames_dir/episode_000000/`` etc., recorded-frames folders."""
     from tqdm import tqdm
 
     from pinchbot.data.store import EpisodeStoreWriter
@@ -64,8 +66,13 @@ def collect_demonstrations(
         from pinchbot.perception.rig import Rig, default_rig, load_rig, rig_to_dict
 
         rig_obj = rig if isinstance(rig, Rig) else (default_rig() if rig is None else load_rig(rig))
-    jobs = [(h, d, s, rig_obj) for h, d, s in plan_episodes(n, seed, diameters_m, heights_m)]
-    for h, d, _, _ in jobs:
+    if frames_dir is not None and rig_obj is None:
+        raise ValueError("raw frames can only be kept with camera observations (--observation cameras)")
+    jobs = [
+        (h, d, s, rig_obj, None if frames_dir is None else str(Path(frames_dir) / f"episode_{i:06d}"))
+        for i, (h, d, s) in enumerate(plan_episodes(n, seed, diameters_m, heights_m))
+    ]
+    for h, d, *_ in jobs:
         if not (
             HEIGHT_RANGE_M[0] <= h <= HEIGHT_RANGE_M[1] and DIAMETER_RANGE_M[0] <= d <= DIAMETER_RANGE_M[1]
         ):
