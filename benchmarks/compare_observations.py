@@ -1,0 +1,135 @@
+"""A policy trained and evaluated on camera observations against the same recipe on oracle ones.
+
+The demo's recipe (``pinchbot.demo``: 20 demonstrations, pre-trained PointNet, cpu-small diffusion
+policy, closed-loop evaluation on 8 / 10 / 12 cm goals, 3 episodes each, collision projection) run
+twice into ``OUT/oracle`` and ``OUT/cameras``:
+
+* the same 20 demonstrations (same actions); the camera run stores what the simulated rig sees of
+  every state (``pinchbot.sim.cameras.observe_episode``);
+* one pre-trained encoder (its corpus does not depend on the demonstrations), shared;
+* the camera policy is evaluated in ``PinchPot-v0(observation="cameras")``.
+
+Prints per run: final CD to goal on the observed cloud, on the true surface (an oracle sample of
+the final clay, for the camera run), and the self-stop rate (episodes ended by the policy's gamma).
+Each stage is cached in OUT, so an interrupted run resumes. Two trainings of ~8 min each on an idle
+2-core machine (much longer on a shared one).
+
+Run: .venv/bin/python benchmarks/compare_observations.py --out compare_out
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def camera_demos(exp_oracle, exp_cameras) -> Path:
+    from pinchbot.data.store import read_episodes, write_episodes
+    from pinchbot.perception.rig import default_rig, rig_to_dict
+    from pinchbot.sim.cameras import observe_episode
+
+    path = exp_cameras.out / "data" / "demos.zarr"
+    if not path.exists():
+        rig = default_rig()
+        eps = read_episodes(exp_oracle.demos())
+        exp_cameras.say(f"observing {len(eps)} demonstrations through the cameras")
+        seen = [observe_episode(ep, rig) for ep in eps]
+        write_episodes(path, seen, attrs={"observation": "cameras", "rig": rig_to_dict(rig)})
+    return path
+
+
+def patch_camera_env() -> None:
+    """Evaluations of the camera run: the env observes through the cameras, and each episode's record
+    also gets the true surface's final CD to the goal."""
+    import pinchbot.eval.runner as runner
+    from pinchbot.metrics import chamfer_mm
+    from pinchbot.utils.io import atomic_write_json
+
+    def make_env(max_actions: int, gamma_threshold: float = 0.95):
+        import gymnasium as gym
+
+        import pinchbot  # noqa: F401
+
+        env = gym.make(
+            "PinchPot-v0",
+            max_steps=max(int(max_actions), 1),
+            gamma_threshold=gamma_threshold,
+            observation="cameras",
+        )
+        return env.unwrapped
+
+    original = runner.run_episode
+
+    def run_episode(env, policy, spec, cfg, out_dir, cache_dir, policy_name=""):
+        record = original(env, policy, spec, cfg, out_dir, cache_dir, policy_name)
+        if env is not None:
+            goal = runner.goal_episode(spec, cache_dir).clouds[-1]
+            record["final_true_cd_mm"] = chamfer_mm(env.world.sample_surface(2048, seed=0), goal)
+            atomic_write_json(runner.episode_paths(out_dir, spec)[0], record)
+        return record
+
+    runner.make_env, runner.run_episode = make_env, run_episode
+
+
+def summarise(eval_dir: Path) -> dict:
+    recs = [json.loads(p.read_text()) for p in sorted((eval_dir / "episodes").glob("*.json"))]
+    cd = [r["final"]["cd_mm"] for r in recs]
+    true = [r.get("final_true_cd_mm", r["final"]["cd_mm"]) for r in recs]
+    stops = [r["stop_reason"] == "gamma" for r in recs]
+    return {
+        "episodes": len(recs),
+        "final_cd_observed_mm": float(np.mean(cd)),
+        "final_cd_true_mm": float(np.mean(true)),
+        "self_stop_rate": float(np.mean(stops)),
+        "actions_mean": float(np.mean([r["n_actions"] for r in recs]))
+        if recs and "n_actions" in recs[0]
+        else None,
+    }
+
+
+def main() -> None:
+    from pinchbot.demo import demo_budget
+    from pinchbot.eval.experiments import Experiment, Variant
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="compare_out")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--stage", choices=("all", "train", "eval"), default="all")
+    args = parser.parse_args()
+    out = Path(args.out)
+    budget = demo_budget(False)
+    oracle = Experiment(out / "oracle", budget, workers=args.workers)
+    cameras = Experiment(out / "cameras", budget, workers=args.workers)
+    variant = Variant("pointnet")
+    t0 = time.time()
+    camera_demos(oracle, cameras)
+    enc = oracle.pretrained_encoder(variant.encoder)
+    shared = cameras.out / "pretrain" / variant.encoder
+    if not shared.exists():
+        shared.parent.mkdir(parents=True, exist_ok=True)
+        os.symlink(enc.resolve(), shared)
+    oracle.policy(variant)
+    cameras.policy(variant)
+    print(f"trained both in {(time.time() - t0) / 60:.1f} min", flush=True)
+    if args.stage == "train":
+        return
+    results = {"oracle": summarise(oracle.evaluation(variant, projection=True))}
+    patch_camera_env()
+    results["cameras"] = summarise(cameras.evaluation(variant, projection=True))
+    print(json.dumps(results, indent=2))
+    o, c = results["oracle"], results["cameras"]
+    print(
+        f"camera policy final CD (true surface) {c['final_cd_true_mm']:.2f} mm vs oracle "
+        f"{o['final_cd_true_mm']:.2f} mm ({100 * (c['final_cd_true_mm'] / o['final_cd_true_mm'] - 1):+.1f} %); "
+        f"self-stop {c['self_stop_rate']:.0%} vs {o['self_stop_rate']:.0%}"
+    )
+    (out / "comparison.json").write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
