@@ -125,7 +125,8 @@ def main() -> None:
     o, c = results["oracle"], results["cameras"]
     print(
         f"camera policy final CD (true surface) {c['final_cd_true_mm']:.2f} mm vs oracle "
-        f"{o['final_cd_true_mm']:.2f} mm ({100 * (c['final_cd_true_mm'] / o['final_cd_true_mm'] - 1):+.1f} %); "
+        f"{o['final_cd_true_mm']:.2f} mm "
+        f"({100 * (c['final_cd_true_mm'] / o['final_cd_true_mm'] - 1):+.1f} %); "
         f"self-stop {c['self_stop_rate']:.0%} vs {o['self_stop_rate']:.0%}"
     )
     (out / "comparison.json").write_text(json.dumps(results, indent=2) + "\n")
