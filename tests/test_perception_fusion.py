@@ -77,7 +77,7 @@ def test_wrist_camera_covers_the_inside_of_the_bowl_that_the_side_cameras_miss(s
     assert side_cover < 0.35, f"side cameras alone cover {side_cover:.0%} of the inside"
     assert fused_cover > 0.6 and fused_cover > side_cover + 0.35, (fused_cover, side_cover)
 
-    # The 2048 points keep the inside: 45-75 % as many fall there as in an oracle observation (bound 30 %).
+    # The 2048 points keep the inside: 45-60 % as many fall there as in an oracle observation (bound 30 %).
     def share_inside(cloud):
         return float((cKDTree(inside).query(cloud)[0] < 0.002).mean())
 
