@@ -5,7 +5,7 @@ policy, closed-loop evaluation on 8 / 10 / 12 cm goals, 3 episodes each, collisi
 twice into ``OUT/oracle`` and ``OUT/cameras``:
 
 * the same 20 demonstrations (same actions); the camera run stores what the simulated rig sees of
-  every state (``pinchbot.sim.cameras.observe_episode``);
+  every state (``pinchbot.sim.camera_episodes.observe_episode``);
 * one pre-trained encoder (its corpus does not depend on the demonstrations), shared;
 * the camera policy is evaluated in ``PinchPot-v0(observation="cameras")``.
 
@@ -31,7 +31,7 @@ import numpy as np
 def camera_demos(exp_oracle, exp_cameras) -> Path:
     from pinchbot.data.store import read_episodes, write_episodes
     from pinchbot.perception.rig import default_rig, rig_to_dict
-    from pinchbot.sim.cameras import observe_episode
+    from pinchbot.sim.camera_episodes import observe_episode
 
     path = exp_cameras.out / "data" / "demos.zarr"
     if not path.exists():

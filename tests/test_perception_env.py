@@ -12,7 +12,8 @@ from pinchbot.metrics import chamfer_mm
 from pinchbot.perception.pipeline import fuse
 from pinchbot.perception.recording import Recording
 from pinchbot.perception.rig import default_rig
-from pinchbot.sim.cameras import observation_seed, observe_episode, surface_distance_m
+from pinchbot.sim.camera_episodes import observation_seed, observe_episode
+from pinchbot.sim.cameras import surface_distance_m
 from pinchbot.sim.demonstrator import demonstrate
 
 

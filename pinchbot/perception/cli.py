@@ -218,7 +218,7 @@ def _view(args) -> int:
         steps = ((rec.frames(k), None) for k in range(n))
     else:
         from pinchbot.data.store import EpisodeStore
-        from pinchbot.sim.cameras import episode_frames
+        from pinchbot.sim.camera_episodes import episode_frames
 
         store = EpisodeStore(src)
         if not 0 <= args.episode < len(store):

@@ -30,7 +30,7 @@ def _run(job):
     ep = demonstrate(height, diameter, seed)
     if rig is None:
         return ep
-    from pinchbot.sim.cameras import observe_episode
+    from pinchbot.sim.camera_episodes import observe_episode
 
     # The demonstrator sees the true clay (as a person does); the stored states are what the rig sees.
     return observe_episode(ep, rig, frames_dir=frames_dir)

@@ -38,7 +38,8 @@ from pinchbot.frames import HOME_ACTION, N_POINTS, WORKSPACE_HIGH, WORKSPACE_LOW
 from pinchbot.metrics import chamfer_mm
 from pinchbot.perception.pipeline import fuse
 from pinchbot.perception.rig import Rig, default_rig
-from pinchbot.sim.cameras import NoiseModel, SimCameras, observation_seed
+from pinchbot.sim.camera_episodes import observation_seed
+from pinchbot.sim.cameras import NoiseModel, SimCameras
 from pinchbot.sim.world import ClayWorld, SimConfig, validate_action
 from pinchbot.utils.io import validate_cloud
 
