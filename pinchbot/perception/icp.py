@@ -110,9 +110,12 @@ def icp_align_wrist(
 
 
 def _matrix_rotvec(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_matrix(R).as_rotvec()
+    """Rotation vector of a 3x3 rotation (the small angles ICP corrects; exact below ~179 deg)."""
+    angle = np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-9:
+        return axis / 2.0
+    return axis * (angle / (2.0 * np.sin(angle)))
 
 
 def _rotvec_matrix(w: np.ndarray) -> np.ndarray:
