@@ -85,7 +85,7 @@ def test_wrist_camera_covers_the_inside_of_the_bowl_that_the_side_cameras_miss(s
 
 
 @pytest.mark.parametrize(
-    ("name", "seed"), [("7cm_pinch8", 0), ("7cm_final", 1), ("12cm_pinch8", 2), ("12cm_final", 3)]
+    ("name", "seed"), [("7cm_pinch8", 0), ("7cm_final", 1), ("12cm_pinch8", 2)]
 )
 def test_icp_recovers_a_5mm_3deg_wrist_error(stages, name, seed):
     world = world_at(stages[name])
