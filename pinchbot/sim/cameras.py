@@ -176,8 +176,9 @@ class SimCameras:
             T_true = self.true_pose(spec, T_ee)
             static = self._static_image(spec, T_true)
             roi = np.zeros(spec.height * spec.width, dtype=bool)
-            for v, _, _ in dynamic:
-                roi |= _roi_mask(spec, T_true, v)
+            for v, _, name in dynamic:
+                for piece in _pieces(v) if name == "finger" else [v]:
+                    roi |= _roi_mask(spec, T_true, piece)
             img = {k: a.copy() for k, a in static.items()}
             if roi.any():
                 for k, a in scene.cast(self._rays_cam[spec.name][roi], T_true).items():
@@ -319,6 +320,16 @@ def _static_geometry() -> list:
     )
     table = _box((cx - 1.5, cy - 1.5, -0.05), (cx + 1.5, cy + 1.5, 0.0))
     return [(*stage, "stage"), (*table, "table")]
+
+
+def _pieces(box_verts: np.ndarray, n: int = 8) -> list[np.ndarray]:
+    """A box (8 vertices of ``_box``) cut into ``n`` slices along its third axis: their bounding
+    boxes are a tight bound for a long finger that reaches up past the wrist camera (one box around
+    it would project over the whole image)."""
+    bottom, top = box_verts[0::2], box_verts[1::2]
+    f = np.linspace(0.0, 1.0, n + 1)[:, None, None]
+    levels = bottom[None] + f * (top - bottom)[None]
+    return [np.concatenate([levels[k], levels[k + 1]]) for k in range(n)]
 
 
 def _roi_mask(spec: CameraSpec, T_base_cam: np.ndarray, verts_m: np.ndarray) -> np.ndarray:
