@@ -84,9 +84,7 @@ def test_wrist_camera_covers_the_inside_of_the_bowl_that_the_side_cameras_miss(s
     assert share_inside(fusion.cloud) > 0.3 * share_inside(world.sample_surface(2048, seed=8))
 
 
-@pytest.mark.parametrize(
-    ("name", "seed"), [("7cm_pinch8", 0), ("7cm_final", 1), ("12cm_pinch8", 2)]
-)
+@pytest.mark.parametrize(("name", "seed"), [("7cm_pinch8", 0), ("7cm_final", 1), ("12cm_pinch8", 2)])
 def test_icp_recovers_a_5mm_3deg_wrist_error(stages, name, seed):
     world = world_at(stages[name])
     noise = NoiseModel(wrist_error_m=0.005, wrist_error_deg=3.0)
