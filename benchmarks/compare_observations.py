@@ -15,6 +15,10 @@ Each stage is cached in OUT, so an interrupted run resumes. Two trainings of ~8 
 2-core machine (much longer on a shared one).
 
 Run: .venv/bin/python benchmarks/compare_observations.py --out compare_out
+
+Status (2026-12-15): the data stages ran (20 camera-observed demonstrations, 9.3 min on the shared
+2-core machine); both trainings ran at 2-5 s per step under contention there (6000 steps: hours),
+so they were stopped and no comparison has been measured yet.
 """
 
 from __future__ import annotations

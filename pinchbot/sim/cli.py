@@ -34,7 +34,7 @@ def register(sub) -> None:
         choices=("oracle", "cameras"),
         default="oracle",
         help="store samples of the true clay surface (oracle, default) or what the five simulated RGB-D "
-        "cameras see, fused (cameras; same actions, ~10x slower)",
+        "cameras see, fused (cameras; same actions, ~4x slower)",
     )
     p.add_argument("--rig", help="camera rig file for --observation cameras (default: the packaged rig)")
     p.add_argument(
