@@ -22,6 +22,7 @@ import sys
 COMMAND_MODULES = (
     "pinchbot.pipeline.cli",
     "pinchbot.sim.cli",
+    "pinchbot.perception.cli",
     "pinchbot.data.cli",
     "pinchbot.models.cli",
     "pinchbot.policy.cli",

@@ -17,8 +17,10 @@ Layout (zarr format 2, so DP / DP3 readers open it; R = sum over episodes of T_k
 Root attributes (``.zattrs``, the store's commit record): ``format`` ("pinchbot-episodes", also the
 marker that lets ``--overwrite`` replace it), ``version`` (2), ``frames`` / ``units`` (text),
 ``n_points``, ``rows``, ``n_episodes``, ``episodes`` (the meta columns as lists), ``episode_info``
-(each episode's ``info`` dict), ``chunks`` (the manifest: ``[nbytes, crc32]`` of every chunk file of
-every array, by array name), ``complete``, and for a durable collection its ``plan``.
+(each episode's ``info`` dict), ``observation`` (how the clouds were observed: "oracle" samples of
+the true surface or the "cameras" pipeline; absent = "oracle"), ``chunks`` (the manifest:
+``[nbytes, crc32]`` of every chunk file of every array, by array name), ``complete``, and for a
+durable collection its ``plan``.
 
 Keeping one row per state keeps a single ``episode_ends`` meaningful for clouds and actions alike;
 DP-style loaders that ignore ``action_valid`` see the final state paired with a repeat of the last
@@ -165,6 +167,7 @@ class EpisodeStore:
             raise DamagedStoreError(
                 f"{self.path}: meta/episode_ends is not increasing by >= 2 rows per episode"
             )
+        self.observation = str(attrs.get("observation", "oracle"))
         self._source_codes = tuple(attrs.get("source_codes", SOURCE_CODES))
         self._cache: dict[str, np.ndarray] = {}
 
@@ -245,6 +248,7 @@ class EpisodeStore:
             "episodes": len(self),
             "actions": int(lengths.sum()),
             "n_points": int(self.attrs.get("n_points", self._arrays["point_cloud"].row_shape[0])),
+            "observation": self.observation,
             "length_min": int(lengths.min()),
             "length_mean": float(lengths.mean()),
             "length_max": int(lengths.max()),

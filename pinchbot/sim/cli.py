@@ -55,6 +55,19 @@ def register(sub) -> None:
         "--address", help="Ray cluster to join (e.g. auto, ray://head:10001; default: a local Ray instance)"
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing store")
+    p.add_argument(
+        "--observation",
+        choices=("oracle", "cameras"),
+        default="oracle",
+        help="store samples of the true clay surface (oracle, default) or what the five simulated RGB-D "
+        "cameras see, fused (cameras; same actions, ~4x slower)",
+    )
+    p.add_argument("--rig", help="camera rig file for --observation cameras (default: the packaged rig)")
+    p.add_argument(
+        "--frames-out",
+        help="with --observation cameras: also keep the raw RGB-D frames (PNG) in this folder, one "
+        "recorded-frames folder per episode (replay them with `pinchbot perceive`)",
+    )
     p.set_defaults(func=_collect)
 
     r = sub.add_parser(
@@ -104,8 +117,11 @@ def _collect(args) -> int:
         workers=args.workers,
         overwrite=args.overwrite,
         executor=executor,
+        observation=args.observation,
+        rig=args.rig,
+        frames_dir=args.frames_out,
     )
-    print(f"wrote {args.episodes} episodes to {path}")
+    print(f"wrote {args.episodes} episodes ({args.observation} observations) to {path}")
     return 0
 
 
