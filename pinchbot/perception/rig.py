@@ -22,6 +22,7 @@ import numpy as np
 import yaml
 
 from pinchbot.frames import OBSERVATION_POSE, STAGE_CENTER_XY_M, STAGE_TOP_Z_M
+from pinchbot.utils.io import atomic_write_text
 
 RIG_FORMAT = "pinchbot-rig"
 RIG_VERSION = 1
@@ -274,7 +275,6 @@ def load_rig(path) -> Rig:
 
 def save_rig(rig: Rig, path) -> Path:
     """Write ``rig`` to ``path`` (YAML) atomically."""
-    from pinchbot.utils.io import atomic_write_text
 
     header = (
         "# PinchBot camera rig (see docs/perception.md): poses are 4x4 camera-to-base / camera-to-EE [m]\n"

@@ -15,6 +15,7 @@ import numpy as np
 from pinchbot.perception.frames import CameraFrame
 from pinchbot.perception.pipeline import Fusion, camera_pose
 from pinchbot.perception.rig import Rig
+from pinchbot.utils.io import atomic_save_figure
 
 INSTALL_HINT = "pip install 'pinchbot[viz]'"
 CLAY_RGB = (196, 112, 72)
@@ -86,8 +87,6 @@ def save_observation_png(frames: list[CameraFrame], fusion: Fusion | None, path,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from pinchbot.utils.io import atomic_save_figure
 
     n = len(frames)
     fig = plt.figure(figsize=(3.0 * max(n, 3), 6.2))

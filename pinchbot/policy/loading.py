@@ -32,6 +32,7 @@ def load_policy(run_dir: str | Path, device: str = "cpu", seed: int = 0, weights
     """-> ``PinchBotPolicy`` on ``device`` with sampling seed ``seed``; weights "ema" or "raw"."""
     if weights not in ("ema", "raw"):
         raise ValueError(f"load_policy: weights must be 'ema' or 'raw', got {weights!r}")
+    device = resolve_device(device)  # a device this machine lacks is the first thing to say
     run = Path(run_dir)
     if not run.is_dir():
         raise FileNotFoundError(f"{run}: no such run directory")
@@ -48,4 +49,4 @@ def load_policy(run_dir: str | Path, device: str = "cpu", seed: int = 0, weights
     state, _meta = load_weights(weight_path)
     model = PolicyModel(spec)
     load_state_dict_checked(model, state, what=str(weight_path))
-    return PinchBotPolicy(model, normalizer, device=resolve_device(device), seed=seed)
+    return PinchBotPolicy(model, normalizer, device=device, seed=seed)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pinchbot.frames import tool_euler_deg, tool_rotation
+from pinchbot.frames import pose_matrix, tool_euler_deg, tool_rotation
 from pinchbot.robot.config import RobotConfig
 from pinchbot.robot.interface import Robot, RobotError
 from pinchbot.robot.primitive import ARM, GRIPPER, Pose, Waypoint
@@ -40,14 +40,6 @@ def import_franky():
             f"the Franka backend needs franky-control ({e}): pip install 'pinchbot[franka]'"
         ) from e
     return franky
-
-
-def pose_matrix(position_m, euler_deg) -> np.ndarray:
-    """4x4 base-from-TCP transform of a pose [m, deg]."""
-    t = np.eye(4)
-    t[:3, :3] = tool_rotation(*euler_deg)
-    t[:3, 3] = position_m
-    return t
 
 
 def velocity_factor(cfg: RobotConfig, translation_limit_m_s: float, rotation_limit_rad_s: float) -> float:
@@ -75,7 +67,7 @@ def arm_motion(
     if w.kind != ARM:
         raise ValueError(f"arm_motion needs an arm segment, got {w.kind!r} ({w.phase})")
     f = velocity_factor(cfg, translation_limit_m_s, rotation_limit_rad_s)
-    target = franky.RobotPose(franky.Affine(pose_matrix(w.position_m, w.euler_deg)))
+    target = franky.RobotPose(franky.Affine(pose_matrix(w.position_m, tool_rotation(*w.euler_deg))))
     waypoint = franky.CartesianWaypoint(
         target,
         reference_type=franky.ReferenceType.Absolute,

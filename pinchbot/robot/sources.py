@@ -16,7 +16,11 @@ from typing import Protocol
 
 import numpy as np
 
-from pinchbot.frames import N_POINTS, tool_rotation
+from pinchbot.frames import N_POINTS, pose_matrix, tool_rotation
+from pinchbot.perception.pipeline import fuse
+from pinchbot.perception.realsense import RealSenseSource
+from pinchbot.perception.rig import load_rig
+from pinchbot.sim.cameras import SimCameras
 
 
 class CloudSource(Protocol):
@@ -47,10 +51,7 @@ class SimOracleSource:
 def tcp_transform(robot) -> np.ndarray:
     """T_base_ee (4, 4) of the robot's TCP now [m] (for the wrist camera's extrinsics)."""
     pose = robot.state()
-    t = np.eye(4)
-    t[:3, :3] = tool_rotation(*pose.euler_deg)
-    t[:3, 3] = pose.position_m
-    return t
+    return pose_matrix(pose.position_m, tool_rotation(*pose.euler_deg))
 
 
 class PerceptionSource:
@@ -59,27 +60,11 @@ class PerceptionSource:
     clay thresholds)."""
 
     def __init__(self, rig, n_points: int = N_POINTS, seed: int = 0, simulated: bool = False):
-        # Imported here until pinchbot.perception lands on main; then these become top-level imports.
-        try:
-            from pinchbot.perception.pipeline import fuse
-            from pinchbot.perception.rig import load_rig
-        except ImportError as e:
-            raise ImportError(
-                "observing through cameras needs pinchbot.perception (rig, fusion), which this install "
-                f"lacks ({e}); without --rig the simulator's own clouds are used"
-            ) from e
         self.rig = load_rig(rig)
         self._fuse = fuse
         self.n_points, self.seed = n_points, seed
         self.simulated = simulated
-        if simulated:
-            from pinchbot.sim.cameras import SimCameras
-
-            self._cameras = SimCameras(self.rig)
-        else:
-            from pinchbot.perception.realsense import RealSenseSource
-
-            self._cameras = RealSenseSource(self.rig)
+        self._cameras = SimCameras(self.rig) if simulated else RealSenseSource(self.rig)
         self.last_frames = None
 
     def observe(self, robot) -> np.ndarray:

@@ -9,8 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from pinchbot.data.episode import Episode
+from pinchbot.frames import pose_matrix
+from pinchbot.perception.pipeline import fuse
+from pinchbot.perception.recording import FrameRecorder
 from pinchbot.perception.rig import Rig
 from pinchbot.sim.cameras import NoiseModel, SimCameras
+from pinchbot.sim.gripper import ToolPose
+from pinchbot.sim.world import ClayWorld
 
 
 def episode_frames(
@@ -20,9 +26,6 @@ def episode_frames(
     cylinder (the simulator is deterministic), each state seen by ``SimCameras`` from the observation
     pose (capture seeded by ``(seed, t)``); pinch_pose is the 4x4 tool pose of the action taken from
     that state (None for the final state). ``seed`` defaults to the episode's seed."""
-    from pinchbot.frames import pose_matrix
-    from pinchbot.sim.gripper import ToolPose
-    from pinchbot.sim.world import ClayWorld
 
     seed = max(episode.seed if seed is None else seed, 0)
     cams = SimCameras(rig, noise=noise, seed=seed)
@@ -56,9 +59,6 @@ def observe_episode(
     """The episode as the camera rig sees it (see :func:`episode_frames`): a new Episode with the same
     actions and meta, the fused camera clouds, and ``info["observation"] = "cameras"``. With
     ``frames_dir`` the raw RGB-D frames are kept there too (a recorded-frames folder, PNG-compressed)."""
-    from pinchbot.data.episode import Episode
-    from pinchbot.perception.pipeline import fuse
-    from pinchbot.perception.recording import FrameRecorder
 
     seed = max(episode.seed if seed is None else seed, 0)
     n_points = episode.clouds.shape[1] if n_points is None else n_points

@@ -42,6 +42,8 @@ from pinchbot.perception.pipeline import fuse
 from pinchbot.perception.rig import Rig, default_rig
 from pinchbot.sim.camera_episodes import observation_seed
 from pinchbot.sim.cameras import NoiseModel, SimCameras
+from pinchbot.sim.demonstrator import demonstrate
+from pinchbot.sim.render import draw_cloud
 from pinchbot.sim.world import ClayWorld, SimConfig, validate_action
 from pinchbot.utils.io import check_cloud_units
 
@@ -56,7 +58,6 @@ def demonstrator_goal(
     diameter_m: float, seed: int = 0, height_m: float = GOAL_HEIGHT_M, n_points: int = N_POINTS
 ) -> np.ndarray:
     """Final cloud (n, 3) [m] of a demonstrator run: a goal bowl of ``diameter_m`` (cached)."""
-    from pinchbot.sim.demonstrator import demonstrate
 
     cloud = demonstrate(height_m, diameter_m, seed=seed, n_points=n_points).clouds[-1]
     cloud.setflags(write=False)
@@ -193,8 +194,6 @@ class PinchPotEnv(gym.Env):
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-
-        from pinchbot.sim.render import draw_cloud
 
         fig = plt.figure(figsize=(4, 4))
         draw_cloud(fig.add_subplot(projection="3d"), self._cloud, "oblique", f"after {self._steps} pinches")

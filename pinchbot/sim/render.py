@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
+from pinchbot.utils.io import atomic_save_figure
 
 VIEWS = {"side": (10, -90), "oblique": (35, -60), "top": (89, -90)}
 
@@ -101,7 +102,6 @@ def render_comparison(
 
 
 def _save(fig, path) -> Path:
-    from pinchbot.utils.io import atomic_save_figure
 
     fig.tight_layout()
     return atomic_save_figure(fig, path)

@@ -19,6 +19,7 @@ import numpy as np
 
 from pinchbot.config import check
 from pinchbot.frames import (
+    ACTION_NAMES,
     PHYSICAL_ACTION_DIM,
     STAGE_CENTER_XY_M,
     STAGE_TOP_Z_M,
@@ -81,7 +82,6 @@ def validate_action(action) -> np.ndarray:
 
 def clip_to_workspace(action) -> tuple[np.ndarray, list[str]]:
     """Clip the 7 physical dims to the workspace (Rz wrapped into its window) -> (action, clipped names)."""
-    from pinchbot.frames import ACTION_NAMES
 
     a = validate_action(action).copy()
     a[5] = wrap_rz_deg(a[5])
