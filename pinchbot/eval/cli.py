@@ -75,6 +75,16 @@ def register(sub) -> None:
         "its workers need the run folder and --out on a shared file system)",
     )
     e.add_argument("--address", help="Ray cluster to join (default: a local Ray instance)")
+    e.add_argument(
+        "--observation",
+        choices=("oracle", "cameras"),
+        default=None,
+        help="what the policy sees: samples of the true clay surface (oracle, default) or the five "
+        "simulated RGB-D cameras fused (cameras; the recorded metrics are then those of the camera cloud)",
+    )
+    e.add_argument(
+        "--rig", default=None, help="camera rig file for --observation cameras (default: packaged)"
+    )
     e.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     e.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="EvalConfig overrides")
     e.set_defaults(func=_eval)
@@ -114,6 +124,8 @@ def eval_overrides(args) -> list[str]:
             raise ValueError(f"--heights {args.heights}: heights are in cm (5-8); these look like metres")
         out.append(f"heights_m={[round(h / 100.0, 6) for h in heights_cm]}")
     for flag, key in (
+        ("observation", "observation"),
+        ("rig", "rig"),
         ("runs", "runs"),
         ("workers", "workers"),
         ("device", "device"),

@@ -35,7 +35,8 @@ from pinchbot.eval.goals import EVAL_SEED_BASE, GoalSpec, goal_episode, goal_spe
 from pinchbot.eval.sources import DEMONSTRATOR, episode_source
 from pinchbot.eval.tables import write_eval_summary
 from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M
-from pinchbot.sim.env import PinchPotEnv
+from pinchbot.perception.rig import load_rig
+from pinchbot.sim.env import OBSERVATIONS, PinchPotEnv
 from pinchbot.utils.device import resolve_device
 from pinchbot.utils.executor import Executor, LocalExecutor
 
@@ -53,6 +54,9 @@ class EvalConfig:
     seed_base: first held-out seed (see :mod:`pinchbot.eval.goals`).
     device: torch device for the policy.
     save_clouds: write every observed cloud of an episode to its ``.npz`` (filmstrips, shapes).
+    observation: what the policy sees: "oracle" (samples of the true clay surface) or "cameras" (the
+        five simulated RGB-D cameras fused by ``pinchbot.perception``); the recorded metrics are those
+        of the observed cloud. rig: a camera-rig file for "cameras" (default: packaged).
     rollout: loop, termination and projection settings.
     """
 
@@ -63,6 +67,8 @@ class EvalConfig:
     seed_base: int = EVAL_SEED_BASE
     device: str = "cpu"
     save_clouds: bool = True
+    observation: str = "oracle"
+    rig: str | None = None
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
 
     def __post_init__(self):
@@ -88,6 +94,10 @@ class EvalConfig:
             isinstance(self.workers, int) and self.workers >= 1,
             f"eval.workers must be >= 1, got {self.workers!r}",
         )
+        check(
+            self.observation in OBSERVATIONS,
+            f"eval.observation must be one of {OBSERVATIONS}, got {self.observation!r}",
+        )
         if isinstance(self.rollout, dict):
             self.rollout = from_dict(RolloutConfig, self.rollout, "rollout.")
 
@@ -105,9 +115,16 @@ class EvalConfig:
         return {"format": ed.EVAL_FORMAT, "source": source.identity(), "config": d}
 
 
-def make_env(max_actions: int, gamma_threshold: float = 0.95) -> PinchPotEnv:
+def make_env(
+    max_actions: int, gamma_threshold: float = 0.95, observation: str = "oracle", rig: str | None = None
+) -> PinchPotEnv:
     """The simulator env, with its step cap and gamma threshold those of the loop (the loop decides)."""
-    return PinchPotEnv(max_steps=max(int(max_actions), 1), gamma_threshold=gamma_threshold)
+    return PinchPotEnv(
+        max_steps=max(int(max_actions), 1),
+        gamma_threshold=gamma_threshold,
+        observation=observation,
+        rig=load_rig(rig) if rig else None,
+    )
 
 
 # Torch threads per evaluating process (see ``evaluate``): episodes are simulator-bound, so one
@@ -120,7 +137,8 @@ _WORKER: dict = {}
 def _init_worker(source, cfg: EvalConfig, cache_dir: str, threads: int | None = None) -> None:
     if threads is not None:
         torch.set_num_threads(max(1, threads))
-    env = make_env(cfg.rollout.max_actions, cfg.rollout.gamma_threshold) if source.needs_env else None
+    r = cfg.rollout
+    env = make_env(r.max_actions, r.gamma_threshold, cfg.observation, cfg.rig) if source.needs_env else None
     _WORKER.update(source=source, env=env, cfg=cfg, cache_dir=cache_dir)
 
 

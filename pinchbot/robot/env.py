@@ -31,7 +31,7 @@ from pinchbot.metrics import bowl_diameter_mm, chamfer_mm
 from pinchbot.robot.interface import Robot, RobotError
 from pinchbot.robot.journal import StepJournal
 from pinchbot.robot.sources import CloudSource
-from pinchbot.sim.env import DEFAULT_GOAL_DIAMETER_M, DEFAULT_HEIGHT_M, PinchPotEnv, demonstrator_goal
+from pinchbot.sim.env import DEFAULT_HEIGHT_M, PinchPotEnv, reset_goal
 from pinchbot.utils.io import validate_cloud
 
 RESET_OPTIONS = {"height_m", "goal_cloud", "goal_diameter_m", "goal_seed", "resume"}
@@ -84,17 +84,7 @@ class RealPinchEnv(gym.Env):
         if resume is None:
             # As PinchPot-v0: the world's sampling seed is the reset seed itself when given.
             self.robot.new_clay(height, seed if seed is not None else int(self.np_random.integers(2**31)))
-        if options.get("goal_cloud") is not None:
-            goal = validate_cloud(options["goal_cloud"], "goal_cloud")
-            if len(goal) != self.n_points:
-                idx = self.np_random.choice(len(goal), self.n_points, replace=len(goal) < self.n_points)
-                goal = goal[idx]
-        else:
-            diameter = float(options.get("goal_diameter_m", DEFAULT_GOAL_DIAMETER_M))
-            goal = demonstrator_goal(
-                round(diameter, 6), int(options.get("goal_seed", 0)), n_points=self.n_points
-            )
-        self._goal = np.asarray(goal, dtype=np.float32)
+        self._goal = reset_goal(options, self.n_points, self.np_random)
         self._prev = HOME_ACTION.copy() if resume is None else np.asarray(resume["prev_action"], np.float32)
         self._steps = 0 if resume is None else int(resume["n_actions"])
         self.robot.move_to_observation()

@@ -11,10 +11,9 @@ from pinchbot.data.store_writer import EpisodeStoreWriter
 from pinchbot.perception.rig import Rig, default_rig, load_rig, rig_to_dict
 from pinchbot.sim.camera_episodes import observe_episode
 from pinchbot.sim.demonstrator import DIAMETER_RANGE_M, demonstrate
+from pinchbot.sim.env import OBSERVATIONS
 from pinchbot.sim.world import HEIGHT_RANGE_M
 from pinchbot.utils.executor import Executor, LocalExecutor
-
-OBSERVATIONS = ("oracle", "cameras")
 
 
 def plan_episodes(n: int, seed: int, diameters_m=None, heights_m=None) -> list[tuple[float, float, int]]:

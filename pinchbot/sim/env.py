@@ -64,6 +64,20 @@ def demonstrator_goal(
     return cloud
 
 
+def reset_goal(options: dict, n_points: int, rng: np.random.Generator) -> np.ndarray:
+    """The goal cloud (n_points, 3) float32 [m] of a reset's options, for every env of the task:
+    ``goal_cloud`` (checked for units and workspace; resampled with ``rng`` to ``n_points``), else a
+    demonstrator bowl of ``goal_diameter_m`` (default 10 cm) made with ``goal_seed`` (default 0)."""
+    if options.get("goal_cloud") is not None:
+        goal = check_cloud_units(options["goal_cloud"], "goal_cloud", in_workspace=True)
+        if len(goal) != n_points:
+            goal = goal[rng.choice(len(goal), n_points, replace=len(goal) < n_points)]
+    else:
+        diameter = float(options.get("goal_diameter_m", DEFAULT_GOAL_DIAMETER_M))
+        goal = demonstrator_goal(round(diameter, 6), int(options.get("goal_seed", 0)), n_points=n_points)
+    return np.asarray(goal, dtype=np.float32)
+
+
 class PinchPotEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
@@ -125,17 +139,7 @@ class PinchPotEnv(gym.Env):
         # The world's sampling seed: the reset seed itself when given (so env and demonstrator
         # runs with one seed observe the same clouds), else drawn from the env's generator.
         self.world.reset(height, seed=seed if seed is not None else int(self.np_random.integers(2**31)))
-        if options.get("goal_cloud") is not None:
-            goal = check_cloud_units(options["goal_cloud"], "goal_cloud", in_workspace=True)
-            if len(goal) != self.n_points:
-                idx = self.np_random.choice(len(goal), self.n_points, replace=len(goal) < self.n_points)
-                goal = goal[idx]
-        else:
-            diameter = float(options.get("goal_diameter_m", DEFAULT_GOAL_DIAMETER_M))
-            goal = demonstrator_goal(
-                round(diameter, 6), int(options.get("goal_seed", 0)), n_points=self.n_points
-            )
-        self._goal = np.asarray(goal, dtype=np.float32)
+        self._goal = reset_goal(options, self.n_points, self.np_random)
         self._prev = HOME_ACTION.copy()
         self._steps = 0
         if self.cameras is not None:  # (oracle mode leaves the env's random stream as it was)
