@@ -15,7 +15,6 @@ PointBERT ``2 * trans_dim`` (768 paper, 256 small).
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -25,7 +24,7 @@ from pinchbot.config import check
 from pinchbot.models.pointbert import PointBERT
 from pinchbot.models.pointnet import DP3PointNet
 from pinchbot.utils.checkpoint import load_state_dict_checked, load_weights, save_weights
-from pinchbot.utils.io import atomic_write_json
+from pinchbot.utils.io import atomic_write_json, read_json
 
 ENCODER_NAMES = ("pointnet", "pointbert")
 PRESETS = {
@@ -198,11 +197,7 @@ def load_encoder_config(path_or_dir: str | Path) -> EncoderConfig:
         raise FileNotFoundError(
             f"{cfg_path}: no encoder config beside the weights (written by `pinchbot pretrain`)"
         )
-    try:
-        data = json.loads(cfg_path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{cfg_path}: not valid JSON ({e})") from e
-    return EncoderConfig.from_json_dict(data)
+    return EncoderConfig.from_json_dict(read_json(cfg_path))
 
 
 def load_pretrained_encoder(encoder: nn.Module, path_or_dir: str | Path, cfg: EncoderConfig) -> dict:

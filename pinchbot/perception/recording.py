@@ -19,14 +19,13 @@ every observation it finished.
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
 
 import numpy as np
 
 from pinchbot.perception.frames import CameraFrame, Intrinsics
 from pinchbot.perception.rig import Rig, load_rig, save_rig
-from pinchbot.utils.io import atomic_write_bytes, atomic_write_json
+from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, read_json
 
 FRAMES_FORMAT = "pinchbot-frames"
 FRAMES_VERSION = 1
@@ -116,10 +115,7 @@ class Recording:
             raise ValueError(
                 f"{self.path}: not a recorded-frames folder (no {INDEX}; see docs/perception.md)"
             )
-        try:
-            data = json.loads(index.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{index}: not valid JSON ({e})") from None
+        data = read_json(index)
         if not isinstance(data, dict) or data.get("format") != FRAMES_FORMAT:
             raise ValueError(f"{index}: not a {FRAMES_FORMAT} index")
         self.depth_unit_m = float(data.get("depth_unit_m", DEPTH_UNIT_M))
