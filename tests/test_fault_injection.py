@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tiny_configs import TINY_POLICY
 
 from pinchbot.data.store_writer import write_episodes
 from pinchbot.data.synthetic import synthetic_episode
@@ -26,21 +27,7 @@ from pinchbot.utils.checkpoint import load_weights
 
 CLI = [sys.executable, "-m", "pinchbot.cli"]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
-TINY_TRAIN = [
-    "sampler.n_points=48",
-    "policy.encoder.preset=small",
-    "policy.encoder.depth=1",
-    "policy.unet_preset=small",
-    "policy.down_dims=[16,32,64]",
-    "policy.embed_dim=32",
-    "policy.head_hidden=[64,64]",
-    "train.batch_size=4",
-    "train.warmup_steps=1",
-    "train.device=cpu",
-    "train.log_every=1",
-    "train.steps=12",
-    "train.checkpoint_every=2",
-]
+TINY_TRAIN = TINY_POLICY + ["train.steps=12", "train.checkpoint_every=2"]
 
 
 def _kill_points(seed: int, low: int, high: int, n: int) -> list[int]:

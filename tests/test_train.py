@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tiny_configs import TINY_POLICY
 
 from pinchbot.config import ConfigError, load_config
 from pinchbot.data.synthetic import synthetic_episode
@@ -21,21 +22,7 @@ from pinchbot.policy.loading import load_policy
 from pinchbot.policy.train import TrainConfig, train_policy
 from pinchbot.utils.checkpoint import load_weights
 
-TINY = [
-    "sampler.n_points=48",
-    "policy.encoder.preset=small",
-    "policy.encoder.depth=1",
-    "policy.unet_preset=small",
-    "policy.down_dims=[16,32,64]",
-    "policy.embed_dim=32",
-    "policy.head_hidden=[64,64]",
-    "policy.inference_scheduler=ddim",
-    "policy.num_inference_steps=3",
-    "train.batch_size=4",
-    "train.warmup_steps=1",
-    "train.device=cpu",
-    "train.log_every=1",
-]
+TINY = TINY_POLICY + ["policy.inference_scheduler=ddim", "policy.num_inference_steps=3"]
 
 
 @pytest.fixture(scope="module")

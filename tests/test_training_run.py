@@ -8,6 +8,7 @@ import time
 
 import pytest
 import torch
+from tiny_configs import TINY_POLICY
 
 from pinchbot.config import load_config
 from pinchbot.data.store_writer import write_episodes
@@ -16,19 +17,7 @@ from pinchbot.policy import run_dir as rd
 from pinchbot.policy.train import TrainConfig, train_policy
 from pinchbot.utils.checkpoint import load_state, save_state
 
-TINY = [
-    "sampler.n_points=48",
-    "policy.encoder.preset=small",
-    "policy.encoder.depth=1",
-    "policy.unet_preset=small",
-    "policy.down_dims=[16,32,64]",
-    "policy.embed_dim=32",
-    "policy.head_hidden=[64,64]",
-    "train.batch_size=4",
-    "train.warmup_steps=1",
-    "train.device=cpu",
-    "train.log_every=1",
-]
+TINY = TINY_POLICY
 
 
 @pytest.fixture(scope="module")
