@@ -33,7 +33,8 @@ import numpy as np
 
 
 def camera_demos(exp_oracle, exp_cameras) -> Path:
-    from pinchbot.data.store import read_episodes, write_episodes
+    from pinchbot.data.store import read_episodes
+    from pinchbot.data.store_writer import write_episodes
     from pinchbot.perception.rig import default_rig, rig_to_dict
     from pinchbot.sim.camera_episodes import observe_episode
 

@@ -7,7 +7,8 @@ import pytest
 import pinchbot  # noqa: F401  (registers PinchPot-v0)
 from pinchbot.cli import main
 from pinchbot.data.episode import Episode
-from pinchbot.data.store import EpisodeStore, write_episodes
+from pinchbot.data.store import EpisodeStore
+from pinchbot.data.store_writer import write_episodes
 from pinchbot.metrics import chamfer_mm
 from pinchbot.perception.pipeline import fuse
 from pinchbot.perception.recording import Recording
