@@ -1,13 +1,14 @@
 """A policy trained and evaluated on camera observations against the same recipe on oracle ones.
 
-The demo's recipe (``pinchbot.demo``: 20 demonstrations, pre-trained PointNet, cpu-small diffusion
+The demo's recipe (``pinchbot.pipeline.demo``: 20 demonstrations, pre-trained PointNet, cpu-small diffusion
 policy, closed-loop evaluation on 8 / 10 / 12 cm goals, 3 episodes each, collision projection) run
 twice into ``OUT/oracle`` and ``OUT/cameras``:
 
 * the same 20 demonstrations (same actions); the camera run stores what the simulated rig sees of
   every state (``pinchbot.sim.camera_episodes.observe_episode``);
 * one pre-trained encoder (its corpus does not depend on the demonstrations), shared;
-* the camera policy is evaluated in ``PinchPot-v0(observation="cameras")``.
+* the camera policy is evaluated in ``PinchPot-v0(observation="cameras")`` (the evaluation budget's
+  ``observation``); its records also hold ``final_true``, the true surface's final metrics.
 
 Prints per run: final CD to goal on the observed cloud, on the true surface (an oracle sample of
 the final clay, for the camera run), and the self-stop rate (episodes ended by the policy's gamma).
@@ -48,43 +49,10 @@ def camera_demos(exp_oracle, exp_cameras) -> Path:
     return path
 
 
-def patch_camera_env() -> None:
-    """Evaluations of the camera run: the env observes through the cameras, and each episode's record
-    also gets the true surface's final CD to the goal."""
-    import pinchbot.eval.runner as runner
-    from pinchbot.metrics import chamfer_mm
-    from pinchbot.utils.io import atomic_write_json
-
-    def make_env(max_actions: int, gamma_threshold: float = 0.95):
-        import gymnasium as gym
-
-        import pinchbot  # noqa: F401
-
-        env = gym.make(
-            "PinchPot-v0",
-            max_steps=max(int(max_actions), 1),
-            gamma_threshold=gamma_threshold,
-            observation="cameras",
-        )
-        return env.unwrapped
-
-    original = runner.run_episode
-
-    def run_episode(env, policy, spec, cfg, out_dir, cache_dir, policy_name=""):
-        record = original(env, policy, spec, cfg, out_dir, cache_dir, policy_name)
-        if env is not None:
-            goal = runner.goal_episode(spec, cache_dir).clouds[-1]
-            record["final_true_cd_mm"] = chamfer_mm(env.world.sample_surface(2048, seed=0), goal)
-            atomic_write_json(runner.episode_paths(out_dir, spec)[0], record)
-        return record
-
-    runner.make_env, runner.run_episode = make_env, run_episode
-
-
 def summarise(eval_dir: Path) -> dict:
     recs = [json.loads(p.read_text()) for p in sorted((eval_dir / "episodes").glob("*.json"))]
     cd = [r["final"]["cd_mm"] for r in recs]
-    true = [r.get("final_true_cd_mm", r["final"]["cd_mm"]) for r in recs]
+    true = [r.get("final_true", r["final"])["cd_mm"] for r in recs]
     stops = [r["stop_reason"] == "gamma" for r in recs]
     return {
         "episodes": len(recs),
@@ -98,8 +66,11 @@ def summarise(eval_dir: Path) -> dict:
 
 
 def main() -> None:
-    from pinchbot.demo import demo_budget
-    from pinchbot.eval.experiments import Experiment, Variant
+    from dataclasses import replace
+
+    from pinchbot.pipeline.budgets import Variant
+    from pinchbot.pipeline.demo import demo_budget
+    from pinchbot.pipeline.experiments import Experiment
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="compare_out")
@@ -109,7 +80,7 @@ def main() -> None:
     out = Path(args.out)
     budget = demo_budget(False)
     oracle = Experiment(out / "oracle", budget, workers=args.workers)
-    cameras = Experiment(out / "cameras", budget, workers=args.workers)
+    cameras = Experiment(out / "cameras", replace(budget, observation="cameras"), workers=args.workers)
     variant = Variant("pointnet")
     t0 = time.time()
     camera_demos(oracle, cameras)
@@ -124,7 +95,6 @@ def main() -> None:
     if args.stage == "train":
         return
     results = {"oracle": summarise(oracle.evaluation(variant, projection=True))}
-    patch_camera_env()
     results["cameras"] = summarise(cameras.evaluation(variant, projection=True))
     print(json.dumps(results, indent=2))
     o, c = results["oracle"], results["cameras"]

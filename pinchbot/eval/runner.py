@@ -35,6 +35,7 @@ from pinchbot.eval.goals import EVAL_SEED_BASE, GoalSpec, goal_episode, goal_spe
 from pinchbot.eval.sources import DEMONSTRATOR, episode_source
 from pinchbot.eval.tables import write_eval_summary
 from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M
+from pinchbot.metrics import compare_clouds
 from pinchbot.perception.rig import load_rig
 from pinchbot.sim.env import OBSERVATIONS, PinchPotEnv
 from pinchbot.utils.device import resolve_device
@@ -168,6 +169,11 @@ def run_episode(env, source, spec: GoalSpec, cfg: EvalConfig, out_dir, cache_dir
         **result.to_dict(),
         "wall_time_s": time.perf_counter() - t0,
     }
+    if env is not None and env.observation != "oracle":
+        # What the policy saw is the camera cloud; the clay itself, sampled as the oracle would see it:
+        record["final_true"] = compare_clouds(
+            env.world.sample_surface(len(goal), seed=0), goal, with_emd=True
+        )
     keep = cfg.save_clouds and result.clouds is not None
     return ed.write_episode(out_dir, spec.name, record, result.clouds if keep else None, goal)
 

@@ -27,6 +27,7 @@ class Budget:
     max_actions: the loop's cap. workers: evaluation processes. device: training device.
     tsne_rotation_step_deg / tsne_max_points: augmentation step of the T-SNE clouds and a subsample cap.
     note: a caveat printed in the caption of every table of this budget.
+    observation: what the evaluated policies see ("oracle" surface samples or the "cameras" pipeline).
     """
 
     name: str
@@ -44,6 +45,7 @@ class Budget:
     tsne_rotation_step_deg: float = 30.0
     tsne_max_points: int = 1500
     note: str = ""  # said in the caption of every table this budget writes
+    observation: str = "oracle"  # what evaluated policies see: "oracle" or "cameras"
 
 
 def _pretrain_preset(name: str = "pretrain-cpu-small") -> tuple:

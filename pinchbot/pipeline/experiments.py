@@ -120,6 +120,7 @@ class Experiment:
             goals_cm=tuple(goals_cm or b.goals_cm),
             runs=b.runs,
             workers=self.workers or b.workers,
+            observation=b.observation,
             rollout=RolloutConfig(max_actions=b.max_actions, projection=ProjectionConfig(enabled=projection)),
         )
         self.say(f"evaluating {eval_dir.name}")
