@@ -55,7 +55,7 @@ class PretrainConfig:
     eval_data: held-out SOURCE; None = the test split of a ShapeNet55 ``data``, else a built-in corpus
         of another seed (``builtin:seed=<seed + 1000>``).
     steps, batch_size, lr, weight_decay, warmup_steps: AdamW with linear warm-up then cosine decay to 0
-        (the shared ``lr_schedule("cosine")``).
+        (the shared ``lr_schedule("warmup_cosine")``).
     n_points: points per input cloud; decoder_points / decoder_hidden: the decoder's output and width.
     loss: "chamfer" (Euclidean, as the metric) or "chamfer_squared".
     grad_clip: gradient-norm clip (0 = off).
@@ -219,7 +219,7 @@ def pretrain(
     torch.manual_seed(cfg.seed)
     model = build_autoencoder(cfg).to(device)
     optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    schedule = lr_schedule(optimiser, "cosine", cfg.warmup_steps, cfg.steps)
+    schedule = lr_schedule(optimiser, "warmup_cosine", cfg.warmup_steps, cfg.steps)
     train_source = open_source(cfg.data, split="train")
     eval_source = open_source(cfg.resolved_eval_data(), split="test")
     eval_clouds = torch.from_numpy(

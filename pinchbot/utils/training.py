@@ -37,7 +37,7 @@ RUN_INFO = "run.json"
 LOG_CSV = "log.csv"
 CHECKPOINT = "checkpoint"
 STATE = "state.safetensors"
-LR_SCHEDULES = ("cosine", "linear", "constant", "constant_with_warmup")
+LR_SCHEDULES = ("cosine", "linear", "constant", "constant_with_warmup", "warmup_cosine")
 RUN_FORMAT = "pinchbot-run"  # run.json's marker: this package wrote the folder
 
 
@@ -140,11 +140,26 @@ def read_run_info(run_dir: str | Path) -> dict | None:
 
 
 def lr_schedule(optimizer, name: str, warmup_steps: int, total_steps: int):
-    """The LR schedule of every trainer: diffusers' ``get_scheduler`` (linear warm-up, then ``name``)."""
+    """The LR schedule of every trainer (a torch ``LambdaLR``; step it after each optimiser step).
+
+    diffusers' schedules (``get_scheduler``: linear warm-up from 0, then ``name``), and
+    ``warmup_cosine``: the warm-up's first step already trains at lr / warmup_steps and its last at lr,
+    then cosine decay to 0 at ``total_steps`` (pre-training's schedule).
+    """
     from diffusers.optimization import get_scheduler
+    from torch.optim.lr_scheduler import LambdaLR
 
     if name not in LR_SCHEDULES:
         raise ConfigError(f"lr schedule must be one of {LR_SCHEDULES}, got {name!r}")
+    if name == "warmup_cosine":
+
+        def factor(step: int) -> float:
+            if step < warmup_steps:
+                return (step + 1) / warmup_steps
+            t = (step - warmup_steps) / max(1, total_steps - warmup_steps)
+            return 0.5 * (1.0 + math.cos(math.pi * min(1.0, t)))
+
+        return LambdaLR(optimizer, factor)
     return get_scheduler(name, optimizer, num_warmup_steps=warmup_steps, num_training_steps=total_steps)
 
 
