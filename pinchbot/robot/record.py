@@ -29,7 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from pinchbot.data.episode import Episode
-from pinchbot.data.store_writer import EpisodeStoreWriter
+from pinchbot.data.store_writer import write_episodes
 from pinchbot.metrics import bowl_diameter_mm
 from pinchbot.robot.interface import Robot, RobotError
 from pinchbot.robot.journal import StepJournal
@@ -162,14 +162,7 @@ def write_store(out) -> Path | None:
     if not ended:
         return None
     attrs = {"collected_by": "pinchbot record (kinesthetic demonstrations)"}
-    writer = EpisodeStoreWriter(out, attrs=attrs, overwrite=True)
-    try:
-        for ep in ended:
-            writer.add(ep)
-    except BaseException:
-        writer.abort()
-        raise
-    return writer.finish()
+    return write_episodes(out, ended, attrs=attrs, overwrite=True)
 
 
 def record_demonstrations(
