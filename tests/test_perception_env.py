@@ -58,6 +58,7 @@ def test_raw_frames_of_an_episode_are_kept_and_replay_and_the_viewer_resimulates
     # The stored frames replay to the camera clouds (to the 0.1 mm depth unit of the PNGs).
     replayed = fuse(rec.frames(3), rec.rig, seed=observation_seed(2, 3))
     assert chamfer_mm(replayed, seen.clouds[3]) < 0.5
+    pytest.importorskip("rerun", reason="the viewer needs the [viz] extra")
     store = write_episodes(tmp_path / "eps.zarr", [ep])
     rrd = tmp_path / "ep.rrd"
     assert (
