@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from tiny_configs import CLOSED_LOOP_POLICY
 
 from pinchbot.control.rollout import RolloutConfig
 from pinchbot.eval.eval_dir import load_episodes
@@ -171,19 +172,7 @@ def tiny_policy(tmp_path_factory, first_eval, goal_cache):
     from pinchbot.policy.train import TrainConfig, train_policy
 
     eps = [goal_episode(s, goal_cache) for s in goal_specs(CFG.goals_cm, CFG.runs, CFG.heights_m)]
-    overrides = [
-        "train.steps=4",
-        "train.batch_size=4",
-        "train.warmup_steps=1",
-        "train.device=cpu",
-        "policy.encoder.name=pointnet",
-        "policy.encoder.preset=small",
-        "policy.unet_preset=small",
-        "policy.inference_scheduler=ddim",
-        "policy.num_inference_steps=4",
-        "sampler.n_points=512",
-    ]
-    cfg = load_config(TrainConfig, None, overrides)
+    cfg = load_config(TrainConfig, None, CLOSED_LOOP_POLICY)
     return train_policy(cfg, eps, tmp_path_factory.mktemp("policy") / "run", progress=False)
 
 

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from tiny_configs import CLOSED_LOOP_POLICY
 
 from pinchbot.cli import main
 from pinchbot.control.projection import ProjectionConfig
@@ -93,19 +94,7 @@ def tiny_policy(recording, tmp_path_factory):
     from pinchbot.config import load_config
     from pinchbot.policy.train import TrainConfig, train_policy
 
-    overrides = [
-        "train.steps=4",
-        "train.batch_size=4",
-        "train.warmup_steps=1",
-        "train.device=cpu",
-        "policy.encoder.name=pointnet",
-        "policy.encoder.preset=small",
-        "policy.unet_preset=small",
-        "policy.inference_scheduler=ddim",
-        "policy.num_inference_steps=4",
-        "sampler.n_points=512",
-    ]
-    cfg = load_config(TrainConfig, None, overrides)
+    cfg = load_config(TrainConfig, None, CLOSED_LOOP_POLICY)
     return train_policy(cfg, str(recording[0]), tmp_path_factory.mktemp("policy") / "run", progress=False)
 
 

@@ -14,3 +14,18 @@ TINY_POLICY = [
     "train.device=cpu",
     "train.log_every=1",
 ]
+
+# A few steps of a small PointNet policy that runs closed-loop on 512-point clouds (DDIM-4): what the
+# evaluation and robot tests drive through the simulator.
+CLOSED_LOOP_POLICY = [
+    "train.steps=4",
+    "train.batch_size=4",
+    "train.warmup_steps=1",
+    "train.device=cpu",
+    "policy.encoder.name=pointnet",
+    "policy.encoder.preset=small",
+    "policy.unet_preset=small",
+    "policy.inference_scheduler=ddim",
+    "policy.num_inference_steps=4",
+    "sampler.n_points=512",
+]
