@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "pinchbot.models.cli",
     "pinchbot.policy.cli",
     "pinchbot.eval.cli",
+    "pinchbot.steer.cli",
     "pinchbot.robot.cli",
 )
 

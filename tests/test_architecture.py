@@ -26,7 +26,10 @@ ALLOWED = {
     "control": GROUND | {"perception", "data"},
     "robot": GROUND | {"perception", "sim", "data", "policy", "control"},
     "eval": GROUND | {"perception", "sim", "data", "models", "policy", "control"},
-    "pipeline": GROUND | {"perception", "sim", "data", "models", "policy", "control", "robot", "eval"},
+    # Latent-noise steering (RL on the frozen policy's noise): beside eval, over the env and the policy.
+    "steer": GROUND | {"perception", "sim", "data", "models", "policy", "control"},
+    "pipeline": GROUND
+    | {"perception", "sim", "data", "models", "policy", "control", "robot", "eval", "steer"},
 }
 # The package root registers the env and offers a lazy load_policy (so `import pinchbot` stays light).
 LAZY_OK = {"pinchbot"}

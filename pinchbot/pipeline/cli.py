@@ -45,6 +45,36 @@ def register(sub) -> None:
     x.add_argument("--device", default=None, help="training device (default: the budget's)")
     x.set_defaults(func=_experiment)
 
+    c = sub.add_parser(
+        "steer-compare",
+        help="base vs steered policy on held-out goals, also outside 7-12 cm (same episodes, paired)",
+        description="Run each policy on the same held-out goals (the demonstrator's runs with the "
+        "evaluation seeds, its plan extrapolated outside 7-12 cm) through the evaluation's episode code; "
+        "writes OUT/NAME/episodes/*.json (resumable) and OUT/steering.md: final CD, diameter error, "
+        "self-stop rate and # actions per goal, and steered - base on final CD against the sampling floor.",
+    )
+    c.add_argument("--policy", required=True, help="base policy run directory")
+    c.add_argument(
+        "--steered", nargs="*", default=[], help="steering run directories (`pinchbot steer --out`)"
+    )
+    c.add_argument("--goals", type=float, nargs="+", default=[6.0], help="goal diameters in cm, 6-13")
+    c.add_argument("--runs", type=int, default=9, help="episodes per goal (heights 5.5/6.5/7.5 cm in turn)")
+    c.add_argument("--out", required=True, help="comparison folder")
+    c.set_defaults(func=_steer_compare)
+
+
+def _steer_compare(args) -> int:
+    from pathlib import Path
+
+    from pinchbot.pipeline.steering import compare_steering
+
+    policies = {"base": args.policy}
+    for run in args.steered:
+        policies[Path(run).name] = run
+    summary = compare_steering(policies, args.out, goals_cm=tuple(args.goals), runs=args.runs)
+    print((Path(args.out) / "steering.md").read_text())
+    return 0 if summary["rows"] else 2
+
 
 def _demo(args) -> int:
     from pinchbot.pipeline.demo import run_demo

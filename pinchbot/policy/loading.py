@@ -4,6 +4,7 @@ Reads ``policy.yaml`` (the ``PolicySpec``: what the policy needs at run time), `
 the EMA weights (``ema.safetensors``; ``weights="raw"`` for the raw ones). Nothing of the training code
 is needed. Only safetensors are read: a pickled checkpoint is refused with a sentence saying so.
 Pre-trained encoder folders are not needed: the saved weights hold the fine-tuned encoder.
+A steering run (``pinchbot steer --out``, :mod:`pinchbot.policy.steered`) loads as a ``SteeredPolicy``.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pinchbot.policy import run_dir as rd
 from pinchbot.policy.config import PolicySpec
 from pinchbot.policy.modeling import PolicyModel
 from pinchbot.policy.policy import PinchBotPolicy
+from pinchbot.policy.steered import is_steer_run, load_actor, steered_from_base
 from pinchbot.utils.checkpoint import load_state_dict_checked, load_weights
 from pinchbot.utils.device import resolve_device
 
@@ -49,4 +51,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu", seed: int = 0, weights
     state, _meta = load_weights(weight_path)
     model = PolicyModel(spec)
     load_state_dict_checked(model, state, what=str(weight_path))
-    return PinchBotPolicy(model, normalizer, device=device, seed=seed)
+    policy = PinchBotPolicy(model, normalizer, device=device, seed=seed)
+    if is_steer_run(run):
+        actor, steer = load_actor(run)
+        return steered_from_base(policy, actor, steer["max_sigma"])
+    return policy

@@ -158,12 +158,17 @@ class PolicyModel(nn.Module):
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
     def sample(
-        self, cond: torch.Tensor, scheduler=None, generator: torch.Generator | None = None
+        self,
+        cond: torch.Tensor,
+        scheduler=None,
+        generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Condition (B, cond_dim) -> normalised chunks (B, horizon, 8).
 
-        Diffusion: start from N(0, I) drawn with ``generator`` (a CPU generator is fine on any device)
-        and denoise with ``scheduler`` (``make_inference_scheduler``; timesteps already set).
+        Diffusion: start from N(0, I) drawn with ``generator`` (a CPU generator is fine on any device),
+        or from ``noise`` (B, horizon, 8) when given (the latent action a steering actor picks), and
+        denoise with ``scheduler`` (``make_inference_scheduler``; timesteps already set).
         Regression: one forward pass; ``scheduler`` and ``generator`` are unused.
         """
         if self.cfg.objective == "regression":
@@ -172,7 +177,12 @@ class PolicyModel(nn.Module):
             scheduler = make_inference_scheduler(self.cfg)
         shape = (cond.shape[0], self.horizon, ACTION_DIM)
         gen_device = generator.device if generator is not None else cond.device
-        x = torch.randn(shape, generator=generator, device=gen_device, dtype=cond.dtype).to(cond.device)
+        if noise is None:
+            x = torch.randn(shape, generator=generator, device=gen_device, dtype=cond.dtype).to(cond.device)
+        elif tuple(noise.shape) != shape:
+            raise ValueError(f"noise must have shape {shape}, got {tuple(noise.shape)}")
+        else:
+            x = noise.to(device=cond.device, dtype=cond.dtype)
         for t in scheduler.timesteps:
             eps = self.unet(x, t.to(cond.device), cond)
             x = scheduler.step(eps, t, x, generator=generator).prev_sample

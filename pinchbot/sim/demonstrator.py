@@ -29,6 +29,10 @@ from pinchbot.metrics import bowl_axis_xy, bowl_radius
 from pinchbot.sim.world import ClayWorld, SimConfig, cylinder_radius_m
 
 DIAMETER_RANGE_M = (0.07, 0.12)
+# With ``extrapolate=True`` the ring plan is extended linearly past the demonstrations' range, for
+# goals outside it (steering experiments). Measured from 5.5-7.5 cm cylinders: "13 cm" gives
+# 123-126 mm bowls, "6 cm" 63-70 mm ones.
+EXTRAPOLATED_RANGE_M = (0.06, 0.13)
 
 
 @dataclass
@@ -153,10 +157,14 @@ class Demonstrator:
         seed: int,
         n_points: int = N_POINTS,
         world: ClayWorld | None = None,
+        extrapolate: bool = False,
     ) -> Episode:
-        """Run the demonstrator from a fresh cylinder -> Episode with T+1 clouds and T actions."""
-        if not DIAMETER_RANGE_M[0] - 1e-9 <= diameter_m <= DIAMETER_RANGE_M[1] + 1e-9:
-            raise ValueError(f"bowl diameter must be in [0.07, 0.12] m, got {diameter_m}")
+        """Run the demonstrator from a fresh cylinder -> Episode with T+1 clouds and T actions.
+
+        ``extrapolate``: accept diameters in ``EXTRAPOLATED_RANGE_M`` (the plan extended linearly)."""
+        lo, hi = EXTRAPOLATED_RANGE_M if extrapolate else DIAMETER_RANGE_M
+        if not lo - 1e-9 <= diameter_m <= hi + 1e-9:
+            raise ValueError(f"bowl diameter must be in [{lo:g}, {hi:g}] m, got {diameter_m}")
         c = self.config
         rng = np.random.default_rng(seed)
         world = world or ClayWorld(self.sim_config, seed=seed)
@@ -253,6 +261,10 @@ def demonstrate(
     n_points: int = N_POINTS,
     config: DemonstratorConfig | None = None,
     sim_config: SimConfig | None = None,
+    extrapolate: bool = False,
 ) -> Episode:
-    """One demonstration: a bowl of ``diameter_m`` from a cylinder of ``height_m`` (seeded)."""
-    return Demonstrator(config, sim_config).demonstrate(height_m, diameter_m, seed, n_points)
+    """One demonstration: a bowl of ``diameter_m`` from a cylinder of ``height_m`` (seeded);
+    ``extrapolate``: also 6-7 and 12-13 cm (see ``EXTRAPOLATED_RANGE_M``)."""
+    return Demonstrator(config, sim_config).demonstrate(
+        height_m, diameter_m, seed, n_points, extrapolate=extrapolate
+    )

@@ -1,0 +1,384 @@
+"""``steer(base_run, out_dir, SteerConfig(...))``: DSRL latent-noise steering with Stable-Baselines3 SAC.
+
+SAC runs on :class:`pinchbot.steer.env.NoiseSteeringEnv` (action = the base policy's initial DDIM
+noise / ``max_sigma``, one per replanning; the base weights stay frozen). This is DSRL's noise-space
+SAC (the paper's plain variant, not its noise-aliasing DSRL-NA, which needs a second critic on the
+executed actions).
+
+The run directory (see :mod:`pinchbot.policy.steered` for what ``load_policy`` reads):
+
+* ``policy.yaml``, ``normalizer.json``, ``ema.safetensors``: copies of the base run's;
+* ``steer.json`` + ``actor.safetensors``: the actor, rewritten at every checkpoint;
+* ``config.yaml``: the ``SteerConfig``, the base's hash and the current actor's (so evaluations tell
+  checkpoints apart); ``goals/``: the training goal clouds (demonstrator seeds ``STEER_SEED_BASE`` + ...,
+  never those of evaluation);
+* ``state/``: ``sac.safetensors`` (actor, critics, targets, optimisers, entropy coefficient, every RNG
+  state, counters, the episode log; via ``utils.checkpoint.save_state``), ``replay_<step>.npz`` (the
+  filled replay buffer);
+  nothing is pickled, SB3's own ``.save()`` zip is not used; the SAC state is written last and
+  names its replay file (``replay_<step>.npz``), so a kill mid-checkpoint leaves the previous one whole;
+* ``log.csv``: one row per episode (steps, pinches, return, final CD, stop, wall time);
+  ``learning_curve.png``; ``run.json``: the budget when finished.
+
+Checkpoints are taken at episode boundaries (every ``checkpoint_every`` episodes and at the end), so
+a killed run, started again with the same command, continues from its last checkpoint and replays
+exactly what the uninterrupted run would have done (episodes are numbered, every RNG is restored).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import random
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pinchbot.config import check, from_dict, to_dict
+from pinchbot.control.rollout import RolloutConfig
+from pinchbot.frames import CYLINDER_HEIGHT_RANGE_M
+from pinchbot.policy import run_dir as rd
+from pinchbot.policy.loading import load_policy
+from pinchbot.policy.steered import ACTOR, STEER_SPEC, SteeredPolicy, steer_spec, steered_from_base
+from pinchbot.sim.demonstrator import EXTRAPOLATED_RANGE_M, demonstrate
+from pinchbot.steer.env import NoiseSteeringEnv, RewardConfig, SteerGoal
+from pinchbot.steer.log import plot_learning_curve, write_log
+from pinchbot.utils.checkpoint import load_state, save_state, save_weights
+from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
+
+# Training goals are demonstrated with seeds from here (evaluation: 10_000-23_099, demonstrator
+# re-runs +500_000): goal d mm, height index i, variant k -> STEER_SEED_BASE + 1000 * d + 10 * i + k.
+STEER_SEED_BASE = 700_000
+STATE_DIR = "state"
+SAC_STATE = "sac.safetensors"
+RL_EXTRA = "pip install 'pinchbot[rl]'"
+
+
+@dataclass
+class SteerConfig:
+    """A steering run. Steps are replannings (SAC transitions), each executing up to n_action_steps pinches.
+
+    goals_cm: goal diameters [cm], 6-13 (outside 7-12 the demonstrator's plan is extrapolated).
+    heights_m: initial cylinders; goal_variants: demonstrator goals per (goal, height).
+    steps: SAC transitions in all; max_sigma: noise bound in standard deviations (DSRL's action
+    magnitude); net_arch / activation: actor and critic MLPs. learning_starts: uniform random noise
+    first. checkpoint_every: episodes between checkpoints.
+    """
+
+    goals_cm: tuple = (6.0,)
+    heights_m: tuple = (0.055, 0.065, 0.075)
+    goal_variants: int = 2
+    steps: int = 2000
+    seed: int = 0
+    max_sigma: float = 1.5
+    net_arch: tuple = (256, 256)
+    activation: str = "relu"
+    learning_rate: float = 3e-4
+    batch_size: int = 256
+    learning_starts: int = 100
+    discount: float = 0.97
+    tau: float = 0.005
+    gradient_steps: int = 1
+    checkpoint_every: int = 5
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+
+    def __post_init__(self):
+        self.goals_cm = tuple(float(g) for g in self.goals_cm)
+        self.heights_m = tuple(float(h) for h in self.heights_m)
+        self.net_arch = tuple(int(w) for w in self.net_arch)
+        lo, hi = (100 * d for d in EXTRAPOLATED_RANGE_M)
+        check(
+            len(self.goals_cm) > 0 and all(lo <= g <= hi for g in self.goals_cm),
+            f"steer.goals_cm must be diameters in cm within {lo:g}-{hi:g}, got {self.goals_cm}",
+        )
+        hlo, hhi = CYLINDER_HEIGHT_RANGE_M
+        check(
+            len(self.heights_m) > 0 and all(hlo <= h <= hhi for h in self.heights_m),
+            f"steer.heights_m must be in {hlo:g}-{hhi:g} m, got {self.heights_m}",
+        )
+        check(1 <= self.goal_variants <= 10, f"steer.goal_variants must be in 1-10, got {self.goal_variants}")
+        check(self.steps >= 1, f"steer.steps must be >= 1, got {self.steps}")
+        check(self.max_sigma > 0, f"steer.max_sigma must be > 0, got {self.max_sigma}")
+        check(self.checkpoint_every >= 1, "steer.checkpoint_every must be >= 1")
+        check(self.activation in ("relu", "tanh"), f"steer.activation: relu or tanh, got {self.activation!r}")
+        if isinstance(self.reward, dict):
+            self.reward = from_dict(RewardConfig, self.reward, "reward.")
+        if isinstance(self.rollout, dict):
+            self.rollout = from_dict(RolloutConfig, self.rollout, "rollout.")
+
+
+def _sb3():
+    try:
+        import stable_baselines3
+    except ImportError as e:
+        raise ImportError(f"pinchbot steer needs Stable-Baselines3: {RL_EXTRA}") from e
+    return stable_baselines3
+
+
+def training_goals(cfg: SteerConfig, cache_dir: Path) -> list[SteerGoal]:
+    """The demonstrator goals of the run (cached as .npz in ``cache_dir``)."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    goals = []
+    for d in cfg.goals_cm:
+        for i, h in enumerate(cfg.heights_m):
+            for k in range(cfg.goal_variants):
+                seed = STEER_SEED_BASE + 1000 * round(d * 10) + 10 * i + k
+                path = cache_dir / f"goal_h{round(h * 1e4):04d}_d{round(d * 10):03d}mm_s{seed}.npz"
+                if path.exists():
+                    with np.load(path) as z:
+                        cloud = z["cloud"]
+                else:
+                    cloud = demonstrate(h, d / 100, seed=seed, extrapolate=True).clouds[-1]
+                    atomic_write_bytes(path, _npz(cloud=cloud))
+                goals.append(SteerGoal(d, h, np.asarray(cloud, np.float32)))
+    return goals
+
+
+def _npz(**arrays) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _make_sac(env, cfg: SteerConfig):
+    _sb3()
+    from stable_baselines3 import SAC
+
+    class CheckpointedSAC(SAC):
+        """SAC calling ``checkpoint_hook(self)`` between loop iterations (after the last update)."""
+
+        checkpoint_hook = None
+
+        def collect_rollouts(self, *args, **kwargs):
+            if self.checkpoint_hook is not None:
+                self.checkpoint_hook(self)
+            return super().collect_rollouts(*args, **kwargs)
+
+    return CheckpointedSAC(
+        "MlpPolicy",
+        env,
+        learning_rate=cfg.learning_rate,
+        buffer_size=cfg.steps,
+        learning_starts=cfg.learning_starts,
+        batch_size=cfg.batch_size,
+        tau=cfg.tau,
+        gamma=cfg.discount,
+        train_freq=1,
+        gradient_steps=cfg.gradient_steps,
+        policy_kwargs=dict(
+            net_arch=list(cfg.net_arch),
+            activation_fn=torch.nn.ReLU if cfg.activation == "relu" else torch.nn.Tanh,
+        ),
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+def _sac_state(model) -> dict:
+    return {
+        "policy": model.policy.state_dict(),
+        "actor_opt": model.actor.optimizer.state_dict(),
+        "critic_opt": model.critic.optimizer.state_dict(),
+        "log_ent_coef": model.log_ent_coef.detach().clone(),
+        "ent_opt": model.ent_coef_optimizer.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "numpy_rng": [int(v) if i < 2 else float(v) for i, v in enumerate(np.random.get_state()[2:])],
+        "numpy_rng_keys": torch.as_tensor(np.random.get_state()[1].astype(np.int64)),
+        "python_rng": [list(random.getstate()[1]), random.getstate()[2]],
+        "space_rng": model.action_space.np_random.bit_generator.state,
+        "num_timesteps": int(model.num_timesteps),
+        "n_updates": int(model._n_updates),
+        "episode_num": int(model._episode_num),
+    }
+
+
+def _restore_sac(model, state: dict) -> None:
+    model.policy.load_state_dict(state["policy"])
+    model.actor.optimizer.load_state_dict(state["actor_opt"])
+    model.critic.optimizer.load_state_dict(state["critic_opt"])
+    with torch.no_grad():
+        model.log_ent_coef.copy_(state["log_ent_coef"])
+    model.ent_coef_optimizer.load_state_dict(state["ent_opt"])
+    torch.set_rng_state(state["torch_rng"])
+    pos, has_gauss, cached = state["numpy_rng"]
+    keys = state["numpy_rng_keys"].numpy().astype(np.uint32)
+    np.random.set_state(("MT19937", keys, int(pos), int(has_gauss), float(cached)))
+    py_state, py_gauss = state["python_rng"]
+    random.setstate((3, tuple(int(v) for v in py_state), py_gauss))
+    model.action_space.np_random.bit_generator.state = state["space_rng"]
+    model.num_timesteps = state["num_timesteps"]
+    model._n_updates = state["n_updates"]
+    model._episode_num = state["episode_num"]
+
+
+_BUFFER_KEYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def _save_buffer(path: Path, buf) -> None:
+    n = buf.buffer_size if buf.full else buf.pos
+    atomic_write_bytes(
+        path, _npz(pos=buf.pos, full=buf.full, **{k: getattr(buf, k)[:n] for k in _BUFFER_KEYS})
+    )
+
+
+def _load_buffer(path: Path, buf) -> None:
+    with np.load(path) as z:
+        for k in _BUFFER_KEYS:
+            arr = z[k]
+            getattr(buf, k)[: len(arr)] = arr
+        buf.pos, buf.full = int(z["pos"]), bool(z["full"])
+
+
+def _actor_state(model) -> dict:
+    return {k: v for k, v in model.actor.state_dict().items() if k.startswith(("latent_pi.", "mu."))}
+
+
+def _write_actor(out: Path, model, cfg: SteerConfig, steered: SteeredPolicy, base_sha: str, step: int):
+    save_weights(out / ACTOR, _actor_state(model), {"num_timesteps": step})
+    atomic_write_json(
+        out / STEER_SPEC,
+        steer_spec(steered.obs_dim, steered.action_dim, cfg.max_sigma, cfg.net_arch, cfg.activation),
+    )
+    import yaml
+
+    doc = {"steer": to_dict(cfg), "base_sha256": base_sha, "actor_sha256": _sha(out / ACTOR), "step": step}
+    atomic_write_text(out / rd.CONFIG, yaml.safe_dump(doc, sort_keys=False))
+
+
+def _copy_base(base_run: Path, out: Path) -> str:
+    """Copy the base run's runtime files into ``out``; -> their hash."""
+    h = hashlib.sha256()
+    for name in (rd.POLICY_SPEC, rd.NORMALIZER, rd.EMA):
+        src = base_run / name
+        if not src.exists():
+            raise FileNotFoundError(f"{src}: missing; is {base_run} a finished `pinchbot train` run?")
+        if not (out / name).exists():
+            tmp = out / f".{name}.tmp"
+            shutil.copyfile(src, tmp)
+            tmp.replace(out / name)
+        h.update(name.encode() + b"\0" + (out / name).read_bytes())
+    return h.hexdigest()
+
+
+def steer(base_run: str | Path, out_dir: str | Path, cfg: SteerConfig | None = None, progress=print) -> dict:
+    """Train (or resume) a steering run; -> the run summary (also ``run.json``)."""
+    cfg = cfg or SteerConfig()
+    base_run, out = Path(base_run), Path(out_dir)
+    _sb3()
+    if (base_run / STEER_SPEC).exists():
+        raise ValueError(f"{base_run}: is itself a steering run; steer a `pinchbot train` run")
+    out.mkdir(parents=True, exist_ok=True)
+    marker = out / "steer_config.json"
+    wanted = {"config": asdict(cfg), "base": str(base_run.resolve())}
+    if marker.exists():
+        if read_json(marker) != json_roundtrip(wanted):
+            raise ValueError(f"{out}: holds a steering run with other settings or base (see {marker})")
+    elif any(out.iterdir()):
+        raise FileExistsError(f"{out}: exists and is not a steering run of these settings")
+    else:
+        atomic_write_json(marker, wanted)
+    base_sha = _copy_base(base_run, out)
+    torch.set_num_threads(1)  # same numbers at any core count (see eval.runner)
+    steered = steered_from_base(load_policy(base_run, seed=cfg.seed), None, cfg.max_sigma)
+    env = NoiseSteeringEnv(steered, training_goals(cfg, out / "goals"), cfg.seed, cfg.rollout, cfg.reward)
+    model = _make_sac(env, cfg)
+    state_dir = out / STATE_DIR
+    log, wall0 = [], 0.0
+    if (state_dir / SAC_STATE).exists():
+        state, meta = load_state(state_dir / SAC_STATE)
+        _load_buffer(state_dir / meta["replay"], model.replay_buffer)
+        _restore_sac(model, state)
+        env.next_episode, env.pinches, wall0 = meta["next_episode"], meta["pinches"], meta["wall_s"]
+        log = list(meta["log"])
+        progress(f"steer: resuming {out} at step {model.num_timesteps} (episode {env.next_episode})")
+    t0 = time.perf_counter()
+
+    def wall() -> float:
+        return wall0 + time.perf_counter() - t0
+
+    last = {"episodes": len(log)}
+
+    def checkpoint(m, force=False):
+        if not force and (env._n != 0 or len(log) - last["episodes"] < cfg.checkpoint_every):
+            return
+        state_dir.mkdir(exist_ok=True)
+        # At a boundary the env has already begun the next episode: a resume replays its reset.
+        next_ep = env.episode if env._n == 0 else env.next_episode
+        # The replay buffer goes to a file of its own step; the SAC state, written last and atomically,
+        # names it and holds the episode log, so a kill at any moment leaves one consistent checkpoint.
+        replay = f"replay_{int(m.num_timesteps):08d}.npz"
+        _save_buffer(state_dir / replay, m.replay_buffer)
+        meta = {
+            "next_episode": next_ep,
+            "pinches": env.pinches,
+            "wall_s": wall(),
+            "replay": replay,
+            "log": log,
+        }
+        save_state(state_dir / SAC_STATE, _sac_state(m), meta)
+        for old in state_dir.glob("replay_*.npz"):
+            if old.name != replay:
+                old.unlink()
+        write_log(out, log)
+        _write_actor(out, m, cfg, steered, base_sha, int(m.num_timesteps))
+        last["episodes"] = len(log)
+
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class EpisodeLog(BaseCallback):
+        def _on_step(self) -> bool:
+            for info, done in zip(self.locals["infos"], self.locals["dones"]):
+                if done and "final_cd_mm" in info:
+                    log.append(
+                        {
+                            "episode": info["episode_index"],
+                            "step": int(self.num_timesteps),
+                            "pinches": info["pinches"],
+                            "return": info["episode_return"],
+                            "final_cd_mm": info["final_cd_mm"],
+                            "n_actions": info["n_actions"],
+                            "stopped": int(info["stopped"]),
+                            "torn": int(info["torn"]),
+                            "wall_s": wall(),
+                        }
+                    )
+                    if len(log) % 10 == 0:
+                        progress(
+                            f"steer: step {self.num_timesteps}/{cfg.steps} episode {len(log)} "
+                            f"final CD {info['final_cd_mm']:.2f} mm, {info['pinches']} pinches, "
+                            f"{wall():.0f} s"
+                        )
+            return True
+
+    model.checkpoint_hook = checkpoint
+    remaining = cfg.steps - int(model.num_timesteps)
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=EpisodeLog(), reset_num_timesteps=False)
+    checkpoint(model, force=True)
+    summary = {
+        "steps": int(model.num_timesteps),
+        "episodes": len(log),
+        "pinches": int(env.pinches),
+        "wall_s": wall(),
+        "pinches_per_s": env.pinches / max(wall(), 1e-9),
+    }
+    atomic_write_json(out / "run.json", summary)
+    plot_learning_curve(out)
+    return summary
+
+
+def json_roundtrip(x):
+    import json
+
+    return json.loads(json.dumps(x))
