@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pinchbot.control.rollout import RolloutConfig
 from pinchbot.data.episode import Episode
 from pinchbot.eval import eval_dir as ed
 from pinchbot.eval.goals import GoalSpec, goal_seed
@@ -52,12 +53,21 @@ def goal_episode_extrapolated(spec: GoalSpec, cache_dir: Path) -> Episode:
 
 
 def compare_steering(
-    policies: dict, out_dir, goals_cm=(6.0,), runs: int = 9, heights_m=HEIGHTS_M, progress=print
+    policies: dict,
+    out_dir,
+    goals_cm=(6.0,),
+    runs: int = 9,
+    heights_m=HEIGHTS_M,
+    rollout: RolloutConfig | None = None,
+    progress=print,
 ) -> dict:
-    """Evaluate every ``name -> run dir`` on the same held-out episodes; -> the summary (also on disk)."""
+    """Evaluate every ``name -> run dir`` on the same held-out episodes; -> the summary (also on disk).
+
+    The first policy is the base the others are compared with. rollout: the loop's settings (default:
+    the evaluation's, 100 actions at most)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = EvalConfig(heights_m=tuple(heights_m))
+    cfg = EvalConfig(heights_m=tuple(heights_m), rollout=rollout or RolloutConfig())
     specs = [
         GoalSpec(float(d), r, float(heights_m[r % len(heights_m)]), goal_seed(float(d), r))
         for d in goals_cm

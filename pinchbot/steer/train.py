@@ -276,6 +276,8 @@ def steer(base_run: str | Path, out_dir: str | Path, cfg: SteerConfig | None = N
     cfg = cfg or SteerConfig()
     base_run, out = Path(base_run), Path(out_dir)
     _sb3()
+    if not (base_run / rd.POLICY_SPEC).exists():
+        raise FileNotFoundError(f"{base_run}: not a trained policy run (no {rd.POLICY_SPEC})")
     if (base_run / STEER_SPEC).exists():
         raise ValueError(f"{base_run}: is itself a steering run; steer a `pinchbot train` run")
     out.mkdir(parents=True, exist_ok=True)
@@ -288,8 +290,16 @@ def steer(base_run: str | Path, out_dir: str | Path, cfg: SteerConfig | None = N
         raise FileExistsError(f"{out}: exists and is not a steering run of these settings")
     else:
         atomic_write_json(marker, wanted)
-    base_sha = _copy_base(base_run, out)
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)  # same numbers at any core count (see eval.runner)
+    try:
+        return _steer(base_run, out, cfg, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _steer(base_run: Path, out: Path, cfg: SteerConfig, progress) -> dict:
+    base_sha = _copy_base(base_run, out)
     steered = steered_from_base(load_policy(base_run, seed=cfg.seed), None, cfg.max_sigma)
     env = NoiseSteeringEnv(steered, training_goals(cfg, out / "goals"), cfg.seed, cfg.rollout, cfg.reward)
     model = _make_sac(env, cfg)

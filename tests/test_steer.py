@@ -1,0 +1,168 @@
+"""Latent-noise steering: the SAC actor picks the frozen policy's DDIM noise; runs resume exactly."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tiny_configs import CLOSED_LOOP_POLICY
+
+from pinchbot.control.rollout import RolloutConfig, rollout
+from pinchbot.policy.loading import load_policy
+from pinchbot.policy.steered import SteeredPolicy
+from pinchbot.sim.demonstrator import demonstrate
+from pinchbot.sim.env import PinchPotEnv
+from pinchbot.utils.checkpoint import load_weights
+
+pytest.importorskip("stable_baselines3")
+
+from pinchbot.steer.train import SteerConfig, steer  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+# Overrides of the CLI and the same SteerConfig: 2 transitions per episode, a checkpoint after each.
+STEER_ARGS = {
+    "heights_m": [0.06],
+    "goal_variants": 1,
+    "steps": 14,
+    "learning_starts": 4,
+    "batch_size": 4,
+    "net_arch": [16, 16],
+    "checkpoint_every": 1,
+}
+ROLLOUT = RolloutConfig(max_actions=8)
+
+
+def _cfg(**kw) -> SteerConfig:
+    return SteerConfig(goals_cm=(6.0,), rollout=ROLLOUT, **{**STEER_ARGS, **kw})
+
+
+@pytest.fixture(scope="module")
+def base_run(tmp_path_factory):
+    from pinchbot.config import load_config
+    from pinchbot.policy.train import TrainConfig, train_policy
+
+    eps = [demonstrate(0.06, 0.08, seed=1)]
+    cfg = load_config(TrainConfig, None, CLOSED_LOOP_POLICY)
+    return train_policy(cfg, eps, tmp_path_factory.mktemp("base") / "run", progress=False)
+
+
+@pytest.fixture(scope="module")
+def steered_run(base_run, tmp_path_factory):
+    out = tmp_path_factory.mktemp("steer") / "a"
+    steer(base_run, out, _cfg(), progress=lambda s: None)
+    return out
+
+
+def test_the_demonstrator_makes_6cm_goals_only_when_extrapolating_and_they_are_smaller_than_7cm():
+    with pytest.raises(ValueError, match="bowl diameter"):
+        demonstrate(0.065, 0.06, seed=3)
+    from pinchbot.metrics import bowl_diameter_mm
+
+    six = bowl_diameter_mm(demonstrate(0.065, 0.06, seed=3, extrapolate=True).clouds[-1])
+    seven = bowl_diameter_mm(demonstrate(0.065, 0.07, seed=3).clouds[-1])
+    assert six < seven - 3.0
+
+
+def test_ddim_sampling_from_given_noise_equals_sampling_from_the_generator_that_drew_it(base_run):
+    policy = load_policy(base_run)
+    cond = torch.randn(1, policy.model.cond_dim, generator=torch.Generator().manual_seed(0))
+    shape = (1, policy.horizon, 8)
+    noise = torch.randn(shape, generator=torch.Generator().manual_seed(5))
+    from_gen = policy.model.sample(cond, policy.scheduler, torch.Generator().manual_seed(5))
+    from_noise = policy.model.sample(cond, policy.scheduler, None, noise=noise)
+    other = policy.model.sample(cond, policy.scheduler, None, noise=-noise)
+    assert torch.equal(from_gen, from_noise)
+    assert not torch.allclose(from_noise, other)
+    with pytest.raises(ValueError, match="noise must have shape"):
+        policy.model.sample(cond, policy.scheduler, None, noise=noise[:, :3])
+
+
+def test_a_steering_run_loads_as_a_steered_policy_whose_noise_is_the_sac_actors(steered_run, base_run):
+    from pinchbot.steer.env import NoiseSteeringEnv, SteerGoal
+    from pinchbot.steer.train import SAC_STATE, STATE_DIR, _make_sac
+    from pinchbot.utils.checkpoint import load_state
+
+    policy = load_policy(steered_run)
+    assert isinstance(policy, SteeredPolicy) and policy.actor is not None
+    # Rebuild SB3's SAC from the stored state: its deterministic action is what the policy uses.
+    goal = SteerGoal(6.0, 0.06, demonstrate(0.06, 0.08, seed=1).clouds[-1])
+    env = NoiseSteeringEnv(policy, [goal], rollout=ROLLOUT)
+    model = _make_sac(env, _cfg())
+    state, _ = load_state(Path(steered_run) / STATE_DIR / SAC_STATE)
+    model.policy.load_state_dict(state["policy"])
+    cond, _ = env.reset()
+    sb3_action, _ = model.predict(cond, deterministic=True)
+    np.testing.assert_allclose(policy.act(cond), sb3_action, atol=1e-6)
+    # The same rollout loop runs it, and its chunks are not the base policy's.
+    sim = PinchPotEnv(max_steps=8)
+    opts = {"height_m": 0.06, "goal_cloud": goal.cloud}
+    steered = rollout(sim, policy, RolloutConfig(max_actions=4), seed=7, options=opts)
+    base = rollout(sim, load_policy(base_run), RolloutConfig(max_actions=4), seed=7, options=opts)
+    n = min(steered.n_actions, base.n_actions)
+    assert n >= 1 and steered.stop_reason in ("gamma", "cap")
+    assert not np.allclose(steered.actions[:n], base.actions[:n])
+
+
+def test_a_killed_steering_run_continues_from_its_checkpoint_to_the_uninterrupted_result(
+    steered_run, base_run, tmp_path
+):
+    out = tmp_path / "b"
+    args = [f"{k}={v}".replace(" ", "") for k, v in STEER_ARGS.items()]
+    cmd = [sys.executable, "-m", "pinchbot.cli", "steer", "--policy", str(base_run), "--out", str(out)]
+    cmd += [*args, "rollout.max_actions=8", "--goals", "6"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    state = out / "state" / "sac.safetensors"
+    deadline = time.monotonic() + 120
+    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert state.exists(), proc.stderr.read().decode()[-2000:]
+    assert not (out / "run.json").exists(), "the run finished before it could be killed"
+    messages = []
+    summary = steer(base_run, out, _cfg(), progress=messages.append)
+    assert any("resuming" in m for m in messages)
+    assert summary["steps"] == STEER_ARGS["steps"]
+    a, _ = load_weights(Path(steered_run) / "actor.safetensors")
+    b, _ = load_weights(out / "actor.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    strip = lambda p: [line.rsplit(",", 1)[0] for line in (p / "log.csv").read_text().splitlines()]  # noqa: E731
+    assert strip(Path(steered_run)) == strip(out)  # every episode but its wall time
+
+
+def test_steering_into_a_folder_of_other_settings_is_refused(steered_run, base_run, tmp_path):
+    with pytest.raises(ValueError, match="other settings"):
+        steer(base_run, steered_run, _cfg(seed=1))
+    with pytest.raises(FileNotFoundError, match="not a trained policy run"):
+        steer(tmp_path, tmp_path / "x", _cfg())
+    with pytest.raises(ValueError, match="itself a steering run"):
+        steer(steered_run, tmp_path / "y", _cfg())
+
+
+def test_steer_compare_pairs_base_and_steered_on_held_out_extrapolated_goals(steered_run, base_run, tmp_path):
+    from pinchbot.pipeline.steering import compare_steering
+
+    policies = {"base": str(base_run), "steered": str(steered_run)}
+    summary = compare_steering(
+        policies,
+        tmp_path,
+        goals_cm=(6.0,),
+        runs=1,
+        heights_m=(0.075,),
+        rollout=RolloutConfig(max_actions=2),
+        progress=str,
+    )
+    rows = {r["policy"]: r for r in summary["rows"]}
+    assert rows["base"]["n_actions"]["n"] == rows["steered"]["n_actions"]["n"] == 1
+    assert rows["base"]["goal_diameter_mm"] == rows["steered"]["goal_diameter_mm"]  # the same goal
+    assert rows["base"]["goal_diameter_mm"]["mean"] < 68.0  # outside the 7-12 cm demonstrations
+    assert summary["tests"][0]["n_pairs"] == 1
+    assert "| 6 | steered |" in (tmp_path / "steering.md").read_text()
