@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-EXPERIMENTS = ("table1", "table2", "table3", "fig-shapes", "fig-tsne")
+EXPERIMENTS = ("table1", "table2", "table3", "fig-shapes", "fig-tsne", "scaling")
 
 
 def register(sub) -> None:
@@ -27,7 +27,8 @@ def register(sub) -> None:
         description="NAME: table1 (encoder x {binary, progress, sub-goal} x goals 8/10/12), "
         "table2 (# actions), "
         "table3 (10 cm ablation: pre-training, no pre-training, no collision projection, regression), "
-        "fig-shapes (final shapes), fig-tsne (T-SNE of demonstration embeddings). Everything (data, "
+        "fig-shapes (final shapes), fig-tsne (T-SNE of demonstration embeddings), scaling (the demo's "
+        "recipe with --demos N demonstrations, on 8-12 cm goals, vs N). Everything (data, "
         "pre-trained encoders, policies, evaluations) is cached under OUT and reused by later runs and by "
         "the other experiments. --budget small fits a 2-core CPU (<= 45 min per experiment); paper is "
         "the full protocol for a GPU.",
@@ -43,6 +44,11 @@ def register(sub) -> None:
     )
     x.add_argument("--workers", type=int, default=None, help="evaluation workers (default: the budget's)")
     x.add_argument("--device", default=None, help="training device (default: the budget's)")
+    x.add_argument(
+        "--demos",
+        default=None,
+        help="scaling: comma-separated numbers of demonstrations (default 10,20,50); use --budget cpu",
+    )
     x.set_defaults(func=_experiment)
 
     c = sub.add_parser(
@@ -91,7 +97,15 @@ def _demo(args) -> int:
 def _experiment(args) -> int:
     from pinchbot.pipeline.experiments import run_experiment
 
-    paths = run_experiment(args.name, args.out, budget=args.budget, workers=args.workers, device=args.device)
+    demos = None
+    if args.demos:
+        try:
+            demos = [int(n) for n in args.demos.split(",")]
+        except ValueError:
+            raise ValueError(f"--demos must be comma-separated integers, got {args.demos!r}") from None
+    paths = run_experiment(
+        args.name, args.out, budget=args.budget, workers=args.workers, device=args.device, demos=demos
+    )
     for p in paths:
         print(p)
     return 0

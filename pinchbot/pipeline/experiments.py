@@ -49,16 +49,21 @@ from pinchbot.utils.io import atomic_write_json
 
 @dataclass
 class Experiment:
-    """Shared cache and builders of one experiment folder."""
+    """Shared cache and builders of one experiment folder.
+
+    shared: a folder whose ``pretrain/`` and ``goals/`` are used instead of ``out``'s (the scaling
+    experiment's sub-experiments share one pre-trained encoder and one goal cache)."""
 
     out: Path
     budget: Budget
     workers: int | None = None
     log: list = field(default_factory=list)
+    shared: Path | None = None
 
     def __post_init__(self):
         self.out = Path(self.out)
         self.out.mkdir(parents=True, exist_ok=True)
+        self.shared = Path(self.shared) if self.shared is not None else self.out
 
     def say(self, msg: str) -> None:
         print(f"[experiment {time.strftime('%H:%M:%S')}] {msg}", flush=True)
@@ -83,7 +88,7 @@ class Experiment:
 
     def pretrained_encoder(self, encoder: str) -> Path:
 
-        out = self.out / "pretrain" / encoder
+        out = self.shared / "pretrain" / encoder
         if (out / "encoder.safetensors").exists() and (out / "metrics.json").exists():
             return out
         self.say(f"pre-training {encoder} ({self.budget.pretrain_steps} steps)")
@@ -124,7 +129,7 @@ class Experiment:
             rollout=RolloutConfig(max_actions=b.max_actions, projection=ProjectionConfig(enabled=projection)),
         )
         self.say(f"evaluating {eval_dir.name}")
-        evaluate(run, eval_dir, cfg, cache_dir=self.out / "goals")
+        evaluate(run, eval_dir, cfg, cache_dir=self.shared / "goals")
         return eval_dir
 
     def rows(self, spec: list, goals_cm=None) -> list[TableRow]:
@@ -137,7 +142,7 @@ class Experiment:
         b = self.budget
         eval_dir = self.out / "evals" / "demonstrator"
         cfg = EvalConfig(goals_cm=tuple(goals_cm or b.goals_cm), runs=b.runs, workers=1)
-        evaluate("demonstrator", eval_dir, cfg, cache_dir=self.out / "goals")
+        evaluate("demonstrator", eval_dir, cfg, cache_dir=self.shared / "goals")
         return TableRow(("Demonstrator", "(reference)"), eval_dir)
 
     def table1_rows(self) -> list[TableRow]:
@@ -148,9 +153,15 @@ class Experiment:
 
 
 def run_experiment(
-    name: str, out: str | Path, budget: str = "small", workers: int | None = None, device: str | None = None
+    name: str,
+    out: str | Path,
+    budget: str = "small",
+    workers: int | None = None,
+    device: str | None = None,
+    demos=None,
 ) -> list[Path]:
-    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths."""
+    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne | scaling); returns
+    written paths. ``demos``: the numbers of demonstrations of ``scaling`` (default 10, 20, 50)."""
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {sorted(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget] if device is None else replace(BUDGETS[budget], device=device)
@@ -170,9 +181,13 @@ def run_experiment(
         paths = shapes_figures(exp)
     elif name == "fig-tsne":
         paths = [tsne_figure(exp)]
+    elif name == "scaling":
+        from pinchbot.pipeline.scaling import DEFAULT_DEMOS, run_scaling
+
+        paths = run_scaling(exp.out, b, demos or DEFAULT_DEMOS, workers=workers)
     else:
         raise ValueError(
-            f"unknown experiment {name!r}; choose table1, table2, table3, fig-shapes or fig-tsne"
+            f"unknown experiment {name!r}; choose table1, table2, table3, fig-shapes, fig-tsne or scaling"
         )
     for p in paths:
         if str(p).endswith(".md"):
