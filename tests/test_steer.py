@@ -166,3 +166,23 @@ def test_steer_compare_pairs_base_and_steered_on_held_out_extrapolated_goals(ste
     assert rows["base"]["goal_diameter_mm"]["mean"] < 68.0  # outside the 7-12 cm demonstrations
     assert summary["tests"][0]["n_pairs"] == 1
     assert "| 6 | steered |" in (tmp_path / "steering.md").read_text()
+
+
+def test_an_episodes_return_is_the_decrease_of_chamfer_distance_plus_the_stop_bonus(base_run):
+    from pinchbot.metrics import chamfer_mm
+    from pinchbot.policy.steered import steered_from_base
+    from pinchbot.steer.env import NoiseSteeringEnv, RewardConfig, SteerGoal
+
+    policy = steered_from_base(load_policy(base_run), None, 1.5)
+    goal = SteerGoal(8.0, 0.06, demonstrate(0.06, 0.08, seed=1).clouds[-1])
+    env = NoiseSteeringEnv(policy, [goal], rollout=ROLLOUT, reward=RewardConfig(tear_penalty_mm=0.0))
+    env.reset()
+    cd0 = chamfer_mm(env._cloud, env._goal)
+    total, done, info = 0.0, False, {}
+    while not done:
+        _, r, term, trunc, info = env.step(np.zeros(policy.action_dim, np.float32))
+        total, done = total + r, term or trunc
+    bonus = max(0.0, 10.0 - info["final_cd_mm"]) if info["stopped"] else 0.0
+    assert info["n_actions"] <= ROLLOUT.max_actions and env.pinches == info["n_actions"]
+    assert total == pytest.approx(cd0 - info["final_cd_mm"] + bonus)
+    assert info["episode_return"] == pytest.approx(total)
