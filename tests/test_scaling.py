@@ -9,8 +9,9 @@ from pinchbot.pipeline.scaling import run_scaling
 from pinchbot.policy.run_dir import read_run_info
 
 
-@pytest.mark.slow  # 96 s measured at load 9 on 2 cores: two tiny pipelines (collect, pre-train, train, evaluate)
-def test_scaling_trains_one_policy_per_number_of_demonstrations_and_tabulates_them(tmp_path, capsys):
+# 96 s measured at load 9 on 2 cores: two tiny pipelines (collect, pre-train, train, evaluate).
+@pytest.mark.slow
+def test_scaling_trains_one_policy_per_number_of_demonstrations_and_tabulates_them(tmp_path):
     paths = run_scaling(tmp_path, BUDGETS["tiny"], demos=(3, 2), goals_cm=(10.0,), runs=1)
     md = (tmp_path / "tables" / "scaling.md").read_text()
     rows = [line for line in md.splitlines() if line.startswith("| ") and line[2].isdigit()]

@@ -103,9 +103,22 @@ def _experiment(args) -> int:
             demos = [int(n) for n in args.demos.split(",")]
         except ValueError:
             raise ValueError(f"--demos must be comma-separated integers, got {args.demos!r}") from None
-    paths = run_experiment(
-        args.name, args.out, budget=args.budget, workers=args.workers, device=args.device, demos=demos
-    )
+    if args.name == "scaling":
+        from dataclasses import replace
+        from pathlib import Path
+
+        from pinchbot.pipeline.budgets import BUDGETS
+        from pinchbot.pipeline.scaling import DEFAULT_DEMOS, run_scaling
+
+        budget = (
+            BUDGETS[args.budget] if args.device is None else replace(BUDGETS[args.budget], device=args.device)
+        )
+        paths = run_scaling(args.out, budget, demos or DEFAULT_DEMOS, workers=args.workers)
+        print((Path(args.out) / "tables" / "scaling.md").read_text())
+        for p in paths:
+            print(p)
+        return 0
+    paths = run_experiment(args.name, args.out, budget=args.budget, workers=args.workers, device=args.device)
     for p in paths:
         print(p)
     return 0

@@ -158,10 +158,9 @@ def run_experiment(
     budget: str = "small",
     workers: int | None = None,
     device: str | None = None,
-    demos=None,
 ) -> list[Path]:
-    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne | scaling); returns
-    written paths. ``demos``: the numbers of demonstrations of ``scaling`` (default 10, 20, 50)."""
+    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths.
+    (``scaling`` is :func:`pinchbot.pipeline.scaling.run_scaling`.)"""
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {sorted(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget] if device is None else replace(BUDGETS[budget], device=device)
@@ -181,13 +180,9 @@ def run_experiment(
         paths = shapes_figures(exp)
     elif name == "fig-tsne":
         paths = [tsne_figure(exp)]
-    elif name == "scaling":
-        from pinchbot.pipeline.scaling import DEFAULT_DEMOS, run_scaling
-
-        paths = run_scaling(exp.out, b, demos or DEFAULT_DEMOS, workers=workers)
     else:
         raise ValueError(
-            f"unknown experiment {name!r}; choose table1, table2, table3, fig-shapes, fig-tsne or scaling"
+            f"unknown experiment {name!r}; choose table1, table2, table3, fig-shapes or fig-tsne"
         )
     for p in paths:
         if str(p).endswith(".md"):
