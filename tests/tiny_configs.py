@@ -29,3 +29,34 @@ CLOSED_LOOP_POLICY = [
     "policy.num_inference_steps=4",
     "sampler.n_points=512",
 ]
+
+# The overfit recipe (tests/test_policy_overfit.py, trained to convergence by
+# benchmarks/overfit_policy.py): a small policy on two noise-free demonstrations, 96 points, no rotation
+# augmentation, radial action frame, DDIM-10.
+OVERFIT_POINTS = 96
+OVERFIT_POLICY = [
+    f"sampler.n_points={OVERFIT_POINTS}",
+    "sampler.rotation_step_deg=0",
+    "policy.action_frame=radial",
+    "policy.encoder.preset=small",
+    "policy.unet_preset=small",
+    "policy.embed_dim=64",
+    "policy.head_hidden=[128,128]",
+    "policy.inference_scheduler=ddim",
+    "policy.num_inference_steps=10",
+    "train.device=cpu",
+    "train.warmup_steps=20",
+    "train.weight_decay=0.0",
+    "train.log_every=50",
+]
+
+
+def overfit_demonstrations():
+    """Two noise-free demonstrator runs (seed, height, goal): (0, 5 cm, 8 cm) and (1, 7 cm, 11 cm)."""
+    from pinchbot.sim.demonstrator import DemonstratorConfig, demonstrate
+
+    quiet = DemonstratorConfig(pos_noise_m=0.0, angle_noise_deg=0.0, d_noise_m=0.0)
+    return [
+        demonstrate(height_m=h, diameter_m=d, seed=s, n_points=OVERFIT_POINTS, config=quiet)
+        for s, h, d in [(0, 0.05, 0.08), (1, 0.07, 0.11)]
+    ]
