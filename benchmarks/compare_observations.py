@@ -26,27 +26,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
+import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 
 
-def camera_demos(exp_oracle, exp_cameras) -> Path:
-    from pinchbot.data.store import read_episodes
-    from pinchbot.data.store_writer import write_episodes
-    from pinchbot.perception.rig import default_rig, rig_to_dict
-    from pinchbot.sim.camera_episodes import observe_episode
-
-    path = exp_cameras.out / "data" / "demos.zarr"
-    if not path.exists():
-        rig = default_rig()
-        eps = read_episodes(exp_oracle.demos())
-        exp_cameras.say(f"observing {len(eps)} demonstrations through the cameras")
-        seen = [observe_episode(ep, rig) for ep in eps]
-        write_episodes(path, seen, attrs={"observation": "cameras", "rig": rig_to_dict(rig)})
-    return path
+def reuse_demo(src: Path, oracle_dir: Path, cameras_dir: Path) -> None:
+    """Seed OUT/oracle with a finished demo folder's demonstrations, encoder, policy, evaluation and
+    goals (copied: the demo folder is only read), and OUT/cameras with the same demonstrations,
+    encoder and goals, so only the camera side is computed."""
+    if not (src / "runs").is_dir() or not (src / "data" / "demos.zarr").is_dir():
+        raise FileNotFoundError(f"{src} is not a finished demo folder (no runs/ or data/demos.zarr)")
+    for name in ("data", "pretrain", "runs", "evals", "goals"):
+        if (src / name).exists() and not (oracle_dir / name).exists():
+            shutil.copytree(src / name, oracle_dir / name)
+    for name in ("data", "pretrain", "goals"):
+        if not (cameras_dir / name).exists():
+            shutil.copytree(oracle_dir / name, cameras_dir / name)
 
 
 def summarise(eval_dir: Path) -> dict:
@@ -74,21 +72,20 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="compare_out")
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--workers", type=int, default=2, help="observation / evaluation processes")
+    parser.add_argument("--oracle-from", type=Path, help="a finished demo folder to reuse as the oracle side")
     parser.add_argument("--stage", choices=("all", "train", "eval"), default="all")
     args = parser.parse_args()
     out = Path(args.out)
     budget = demo_budget(False)
     oracle = Experiment(out / "oracle", budget, workers=args.workers)
     cameras = Experiment(out / "cameras", replace(budget, observation="cameras"), workers=args.workers)
+    if args.oracle_from is not None:
+        reuse_demo(args.oracle_from, oracle.out, cameras.out)
     variant = Variant("pointnet")
     t0 = time.time()
-    camera_demos(oracle, cameras)
-    enc = oracle.pretrained_encoder(variant.encoder)
-    shared = cameras.out / "pretrain" / variant.encoder
-    if not shared.exists():
-        shared.parent.mkdir(parents=True, exist_ok=True)
-        os.symlink(enc.resolve(), shared)
+    cameras.demos()
+    print(f"camera demonstrations after {(time.time() - t0) / 60:.1f} min", flush=True)
     oracle.policy(variant)
     cameras.policy(variant)
     print(f"trained both in {(time.time() - t0) / 60:.1f} min", flush=True)

@@ -43,6 +43,7 @@ from pinchbot.pipeline.budgets import BUDGETS, Budget, Variant, table1_spec, tab
 from pinchbot.pipeline.paper_figures import shapes_figures, tsne_figure
 from pinchbot.policy.run_dir import read_run_info
 from pinchbot.policy.train import TrainConfig, train_policy
+from pinchbot.sim.camera_episodes import observe_store
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.utils.io import atomic_write_json
 
@@ -65,7 +66,15 @@ class Experiment:
 
     # ---------------------------------------------------------------- data, encoders, policies
     def demos(self) -> Path:
+        """The training demonstrations' store; with ``budget.observation == "cameras"`` the same
+        demonstrations seen through the simulated camera rig (``data/demos-cameras.zarr``)."""
+        path = self._oracle_demos()
+        if self.budget.observation == "cameras":
+            workers = self.workers or self.budget.workers
+            return observe_store(path, path.with_name("demos-cameras.zarr"), workers=workers, say=self.say)
+        return path
 
+    def _oracle_demos(self) -> Path:
         path = self.out / "data" / "demos.zarr"
         if path.exists():
             return path

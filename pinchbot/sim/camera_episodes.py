@@ -7,16 +7,21 @@ actions; each is captured by ``SimCameras`` from the observation pose and fused.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from pinchbot.data.episode import Episode
+from pinchbot.data.store import read_episodes
+from pinchbot.data.store_writer import write_episodes
 from pinchbot.frames import pose_matrix
 from pinchbot.perception.pipeline import fuse
 from pinchbot.perception.recording import FrameRecorder
-from pinchbot.perception.rig import Rig
+from pinchbot.perception.rig import Rig, default_rig, rig_to_dict
 from pinchbot.sim.cameras import NoiseModel, SimCameras
 from pinchbot.sim.gripper import ToolPose
 from pinchbot.sim.world import ClayWorld
+from pinchbot.utils.executor import LocalExecutor
 
 
 def episode_frames(
@@ -77,3 +82,23 @@ def observe_episode(
         source=episode.source,
         info={**episode.info, "observation": "cameras"},
     )
+
+
+def _observe_job(job):
+    episode, rig = job
+    return observe_episode(episode, rig)
+
+
+def observe_store(src, out, rig: Rig | None = None, workers: int = 1, say=print):
+    """The episode store ``src`` seen through the camera rig (:func:`observe_episode` per episode,
+    ``workers`` processes; the result does not depend on their number) written to the store ``out``
+    with attributes ``observation="cameras"`` and the rig. An existing ``out`` is returned as it is."""
+    out = Path(out)
+    if out.exists():
+        return out
+    rig = default_rig() if rig is None else rig
+    eps = read_episodes(src)
+    say(f"observing {len(eps)} demonstrations through the cameras ({workers} worker(s))")
+    seen = list(LocalExecutor(workers).map(_observe_job, [(ep, rig) for ep in eps]))
+    write_episodes(out, seen, attrs={"observation": "cameras", "rig": rig_to_dict(rig)})
+    return out
