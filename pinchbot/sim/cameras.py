@@ -28,6 +28,7 @@ import numpy as np
 from pinchbot.frames import OBSERVATION_POSE, STAGE_CENTER_XY_M, STAGE_TOP_Z_M
 from pinchbot.perception.frames import CameraFrame, Intrinsics
 from pinchbot.perception.rig import CameraSpec, Rig
+from pinchbot.sim.sensor_kernels import depth_edges, noisy_depth, noisy_rgb
 
 LABELS = {"background": 0, "clay": 1, "stage": 2, "table": 3, "finger": 4}
 ALBEDO = {
@@ -175,10 +176,13 @@ class SimCameras:
         for spec in self.rig.cameras:
             T_true = self.true_pose(spec, T_ee)
             static = self._static_image(spec, T_true)
-            roi = np.zeros(spec.height * spec.width, dtype=bool)
+            roi = np.zeros((spec.height, spec.width), dtype=bool)
             for v, _, name in dynamic:
                 for piece in _pieces(v) if name == "finger" else [v]:
-                    roi |= _roi_mask(spec, T_true, piece)
+                    rect = _roi_rect(spec, T_true, piece)
+                    if rect is not None:
+                        roi[rect[0] : rect[1], rect[2] : rect[3]] = True
+            roi = roi.reshape(-1)
             img = {k: a.copy() for k, a in static.items()}
             if roi.any():
                 for k, a in scene.cast(self._rays_cam[spec.name][roi], T_true).items():
@@ -210,12 +214,10 @@ class SimCameras:
         n = self.noise
         shape = (spec.height, spec.width)
         rgb = img["rgb"]
-        if n.rgb_sigma > 0:
-            rgb += self._draw("normal", rgb.size, rng).reshape(rgb.shape) * np.float32(n.rgb_sigma)
-        rgb += np.float32(0.5)
-        rgb = np.clip(rgb, 0, 255, out=rgb).astype(np.uint8).reshape(*shape, 3)
+        noise = self._draw("normal", rgb.size, rng) if n.rgb_sigma > 0 else np.zeros(rgb.size, np.float32)
+        rgb = noisy_rgb(rgb, noise, np.float32(n.rgb_sigma)).reshape(*shape, 3)
         depth = self._corrupt(img["depth"].reshape(shape), img["cos"].reshape(shape), rng)
-        return rgb, depth.astype(np.float32)
+        return rgb, depth
 
     def _draw(self, kind: str, n: int, rng) -> np.ndarray:
         """``n`` float32 standard-normal or uniform [0, 1) numbers: a slice at a random (seeded) offset
@@ -233,41 +235,30 @@ class SimCameras:
         return bank[off : off + n]
 
     def _corrupt(self, depth: np.ndarray, cos_inc: np.ndarray, rng) -> np.ndarray:
-        """Apply the noise model to a clean depth image (H, W) [m] (0 = no hit)."""
+        """Apply the noise model to a clean depth image (H, W) float32 [m] (0 = no hit)."""
         n = self.noise
         f32 = np.float32
-        hit = depth > 0
-        out = depth
-        if n.subpixel > 0:
-            sigma = depth * depth * f32(n.subpixel / (n.depth_fx_px * n.baseline_m))
-            out = depth + self._draw("normal", depth.size, rng).reshape(depth.shape) * sigma
+        size = depth.size
+        normal = self._draw("normal", size, rng) if n.subpixel > 0 else np.zeros(size, f32)
+        k_sigma = f32(n.subpixel / (n.depth_fx_px * n.baseline_m))
         # Grazing incidence: dropout rising linearly between the two angles (cosines, decreasing).
         c0, c1 = np.cos(np.deg2rad([n.grazing_start_deg, n.grazing_end_deg])).astype(f32)
-        p_drop = np.clip((c0 - cos_inc) / (c0 - c1), f32(n.dropout_p), f32(1.0))
-        drop = self._draw("uniform", depth.size, rng).reshape(depth.shape) < p_drop
-        # Edges: a jump to any 4-neighbour (no hit counts as far away).
-        far = np.where(hit, depth, f32(10.0))
-        pad = np.pad(far, 1, mode="edge")
-        nbr_far = np.maximum(
-            np.maximum(pad[:-2, 1:-1], pad[2:, 1:-1]), np.maximum(pad[1:-1, :-2], pad[1:-1, 2:])
-        )
-        nbr_near = np.minimum(
-            np.minimum(pad[:-2, 1:-1], pad[2:, 1:-1]), np.minimum(pad[1:-1, :-2], pad[1:-1, 2:])
-        )
-        edge = hit & (np.maximum(nbr_far - far, far - nbr_near) > n.edge_jump_m)
-        if edge.any():
-            v = rng.random(int(edge.sum()), dtype=f32)
-            e_drop = v < n.edge_drop_p
-            flying = ~e_drop & (v < n.edge_drop_p + n.flying_p) & (nbr_far[edge] < 10.0)
-            mix = rng.uniform(0.2, 0.8, int(edge.sum())).astype(f32)
-            vals = out[edge]
-            vals = np.where(flying, depth[edge] + mix * (nbr_far[edge] - depth[edge]), vals)
-            out = out.copy() if out is depth else out
-            out[edge] = vals
-            drop[edge] |= e_drop
-        if n.depth_unit_m > 0:
-            out = np.rint(out / f32(n.depth_unit_m)) * f32(n.depth_unit_m)
-        return np.where(drop | ~hit, f32(0.0), out)
+        uniform = self._draw("uniform", size, rng)
+        # Edges (a jump to a 4-neighbour): dropped, or a "flying" depth between the two surfaces.
+        idx, nbr_far = depth_edges(depth, f32(n.edge_jump_m))
+        drop = np.zeros(len(idx), dtype=bool)
+        fly_depth = np.zeros(len(idx), dtype=f32)
+        if len(idx):
+            v = rng.random(len(idx), dtype=f32)
+            drop = v < n.edge_drop_p
+            flying = ~drop & (v < n.edge_drop_p + n.flying_p) & (nbr_far < 10.0)
+            mix = rng.uniform(0.2, 0.8, len(idx)).astype(f32)
+            d = depth.reshape(-1)[idx]
+            fly_depth = np.where(flying, d + mix * (nbr_far - d), f32(0.0)).astype(f32)
+        return noisy_depth(
+            depth, cos_inc, normal, uniform, k_sigma, c0, c1, f32(n.dropout_p), f32(n.depth_unit_m),
+            idx, fly_depth, drop,
+        )  # fmt: skip
 
 
 class _Scene:
@@ -332,30 +323,35 @@ def _pieces(box_verts: np.ndarray, n: int = 8) -> list[np.ndarray]:
     return [np.concatenate([levels[k], levels[k + 1]]) for k in range(n)]
 
 
-def _roi_mask(spec: CameraSpec, T_base_cam: np.ndarray, verts_m: np.ndarray) -> np.ndarray:
-    """(H*W,) bool: the image rectangle that holds the projection of the vertices' bounding box
-    (a conservative bound: rays outside it cannot hit that geometry); all pixels if the box reaches
-    behind the camera."""
+_BOX_EDGES = [(i, i ^ b) for i in range(8) for b in (1, 2, 4) if i < i ^ b]
+_NEAR_M = 1e-3
+
+
+def _roi_rect(spec: CameraSpec, T_base_cam: np.ndarray, verts_m: np.ndarray):
+    """(v0, v1, u0, u1): the image rectangle that holds the projection of the vertices' bounding box
+    (a conservative bound: rays outside it cannot hit that geometry), or None when no part of the
+    box lies in front of the camera. A box reaching behind the camera is first cut at 1 mm in front
+    of it (its corners there and where its edges cross that plane), so a finger that passes the
+    wrist camera bounds only the pixels it can cover."""
     lo, hi = verts_m.min(axis=0), verts_m.max(axis=0)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     inv = np.linalg.inv(T_base_cam)
     pc = corners @ inv[:3, :3].T + inv[:3, 3]
-    mask = np.zeros((spec.height, spec.width), dtype=bool)
-    if np.any(pc[:, 2] <= 1e-3):
-        mask[:] = True
-        return mask.reshape(-1)
+    front = pc[:, 2] >= _NEAR_M
+    if not front.all():
+        cuts = [
+            pc[i] + (_NEAR_M - pc[i, 2]) / (pc[j, 2] - pc[i, 2]) * (pc[j] - pc[i])
+            for i, j in _BOX_EDGES
+            if front[i] != front[j]
+        ]
+        pc = np.concatenate([pc[front], np.reshape(cuts, (-1, 3))])
+        if len(pc) == 0:
+            return None
     u = spec.fx * pc[:, 0] / pc[:, 2] + spec.cx
     v = spec.fy * pc[:, 1] / pc[:, 2] + spec.cy
-    u0, u1 = (
-        int(np.clip(np.floor(u.min()) - 2, 0, spec.width)),
-        int(np.clip(np.ceil(u.max()) + 3, 0, spec.width)),
-    )
-    v0, v1 = (
-        int(np.clip(np.floor(v.min()) - 2, 0, spec.height)),
-        int(np.clip(np.ceil(v.max()) + 3, 0, spec.height)),
-    )
-    mask[v0:v1, u0:u1] = True
-    return mask.reshape(-1)
+    u0, u1 = np.clip([np.floor(u.min()) - 2, np.ceil(u.max()) + 3], 0, spec.width).astype(int)
+    v0, v1 = np.clip([np.floor(v.min()) - 2, np.ceil(v.max()) + 3], 0, spec.height).astype(int)
+    return int(v0), int(v1), int(u0), int(u1)
 
 
 def _pixel_rays(spec: CameraSpec) -> np.ndarray:
