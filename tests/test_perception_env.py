@@ -1,5 +1,7 @@
 """Camera observations in PinchPot-v0 and in collected demonstrations."""
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -13,6 +15,8 @@ from pinchbot.metrics import chamfer_mm
 from pinchbot.perception.pipeline import fuse
 from pinchbot.perception.recording import Recording
 from pinchbot.perception.rig import default_rig
+from pinchbot.pipeline.budgets import BUDGETS
+from pinchbot.pipeline.experiments import Experiment
 from pinchbot.sim.camera_episodes import observation_seed, observe_episode
 from pinchbot.sim.cameras import surface_distance_m
 from pinchbot.sim.demonstrator import demonstrate
@@ -49,9 +53,15 @@ def test_collect_with_camera_observations_records_it_and_keeps_the_actions(tmp_p
     assert chamfer_mm(ep.clouds[-1], oracle.clouds[-1]) < 6.0
 
 
-def test_raw_frames_of_an_episode_are_kept_and_replay_and_the_viewer_resimulates_it(tmp_path):
+@pytest.fixture(scope="module")
+def short_episode():
+    """The first 3 pinches of a demonstration (4 states)."""
     full = demonstrate(0.06, 0.09, seed=2)
-    ep = Episode(full.clouds[:4], full.actions[:3], 0.06, 0.09, seed=2)
+    return Episode(full.clouds[:4], full.actions[:3], 0.06, 0.09, seed=2)
+
+
+def test_raw_frames_of_an_episode_are_kept_and_replay_and_the_viewer_resimulates_it(tmp_path, short_episode):
+    ep = short_episode
     seen = observe_episode(ep, default_rig(), frames_dir=tmp_path / "frames")
     rec = Recording(tmp_path / "frames")
     assert len(rec) == 4
@@ -68,3 +78,19 @@ def test_raw_frames_of_an_episode_are_kept_and_replay_and_the_viewer_resimulates
         == 0
     )
     assert rrd.stat().st_size > 100_000 and len(Recording(tmp_path / "f2")) == 2
+
+
+def test_a_camera_experiment_trains_on_its_demonstrations_seen_by_the_rig_one_mode_per_folder(
+    tmp_path, short_episode
+):
+    ep = Episode(short_episode.clouds[:3], short_episode.actions[:2], 0.06, 0.09, seed=2)
+    write_episodes(tmp_path / "data" / "demos.zarr", [ep])  # the demonstrations, as an oracle run keeps them
+    cameras = Experiment(tmp_path, replace(BUDGETS["tiny"], observation="cameras"), workers=1)
+    store = EpisodeStore(cameras.demos())
+    assert store.observation == "cameras" and store.path.name == "demos-cameras.zarr"
+    seen = store.episode(0)
+    np.testing.assert_array_equal(seen.actions, ep.actions)
+    np.testing.assert_array_equal(seen.clouds, observe_episode(ep, default_rig()).clouds)  # seeded
+    # Policies and evaluations are cached by name: an oracle experiment may not reuse this folder.
+    with pytest.raises(ValueError, match="holds results with cameras observations"):
+        Experiment(tmp_path, BUDGETS["tiny"])

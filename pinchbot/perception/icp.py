@@ -55,7 +55,7 @@ def icp_align_wrist(
     fixed_normals: np.ndarray,
     max_corr_m=(0.03, 0.01, 0.004),
     max_normal_deg: float = 60.0,
-    iterations: int = 10,
+    iterations: int = 5,
     max_points: int = 1500,
 ) -> IcpResult:
     """Point-to-plane ICP of the wrist cloud (N, 3) onto the fixed cameras' cloud (M, 3) [m], base frame.

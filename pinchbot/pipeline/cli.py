@@ -19,6 +19,7 @@ def register(sub) -> None:
     p.add_argument(
         "--workers", type=int, default=None, help="evaluation processes (default 2; 1 with --quick)"
     )
+    _observation_arg(p)
     p.set_defaults(func=_demo)
 
     x = sub.add_parser(
@@ -43,13 +44,25 @@ def register(sub) -> None:
     )
     x.add_argument("--workers", type=int, default=None, help="evaluation workers (default: the budget's)")
     x.add_argument("--device", default=None, help="training device (default: the budget's)")
+    _observation_arg(x)
     x.set_defaults(func=_experiment)
+
+
+def _observation_arg(parser) -> None:
+    parser.add_argument(
+        "--observation",
+        default="oracle",
+        choices=("oracle", "cameras"),
+        help="what the policy is trained and evaluated on: oracle surface samples (default) or the "
+        "simulated five-camera rig's fused clouds (the demonstrations are observed through it; "
+        "slower, see docs/perception.md); one folder holds one mode",
+    )
 
 
 def _demo(args) -> int:
     from pinchbot.pipeline.demo import run_demo
 
-    summary = run_demo(args.out, args.quick, args.workers)
+    summary = run_demo(args.out, args.quick, args.workers, observation=args.observation)
     print(summary["table_markdown"])
     print(summary["verdict"])
     print(f"report: {summary['report']}")
@@ -61,7 +74,14 @@ def _demo(args) -> int:
 def _experiment(args) -> int:
     from pinchbot.pipeline.experiments import run_experiment
 
-    paths = run_experiment(args.name, args.out, budget=args.budget, workers=args.workers, device=args.device)
+    paths = run_experiment(
+        args.name,
+        args.out,
+        budget=args.budget,
+        workers=args.workers,
+        device=args.device,
+        observation=args.observation,
+    )
     for p in paths:
         print(p)
     return 0

@@ -55,9 +55,14 @@ def _fmt(seconds: float) -> str:
     return f"{m}m{s:02d}s"
 
 
-def run_demo(out: str | Path, quick: bool = False, workers: int | None = None) -> dict:
-    """Run (or resume) the demo in ``out``; returns the summary dict written to ``summary.json``."""
-    budget = demo_budget(quick)
+def run_demo(
+    out: str | Path, quick: bool = False, workers: int | None = None, observation: str = "oracle"
+) -> dict:
+    """Run (or resume) the demo in ``out``; returns the summary dict written to ``summary.json``.
+
+    observation: "oracle" (exact surface samples) or "cameras" (the demonstrations and the evaluated
+    policy see the simulated camera rig's fused clouds; see docs/perception.md)."""
+    budget = replace(demo_budget(quick), observation=observation)
     exp = Experiment(Path(out), budget, workers=workers)
     variant = Variant("pointnet")
     plan = (

@@ -45,6 +45,7 @@ from pinchbot.policy.run_dir import read_run_info
 from pinchbot.policy.train import TrainConfig, train_policy
 from pinchbot.sim.camera_episodes import observe_store
 from pinchbot.sim.demonstrator import demonstrate
+from pinchbot.sim.env import OBSERVATIONS
 from pinchbot.utils.io import atomic_write_json
 
 
@@ -59,7 +60,19 @@ class Experiment:
 
     def __post_init__(self):
         self.out = Path(self.out)
+        if self.budget.observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {self.budget.observation!r}")
         self.out.mkdir(parents=True, exist_ok=True)
+        # Policies and evaluations are cached by variant name: one folder holds one observation mode.
+        mark = self.out / "observation.txt"
+        seen = mark.read_text().strip() if mark.exists() else None
+        if seen not in (None, self.budget.observation):
+            raise ValueError(
+                f"{self.out} holds results with {seen} observations; use another --out for "
+                f"--observation {self.budget.observation}"
+            )
+        if seen is None:
+            mark.write_text(self.budget.observation + "\n")
 
     def say(self, msg: str) -> None:
         print(f"[experiment {time.strftime('%H:%M:%S')}] {msg}", flush=True)
@@ -157,12 +170,21 @@ class Experiment:
 
 
 def run_experiment(
-    name: str, out: str | Path, budget: str = "small", workers: int | None = None, device: str | None = None
+    name: str,
+    out: str | Path,
+    budget: str = "small",
+    workers: int | None = None,
+    device: str | None = None,
+    observation: str | None = None,
 ) -> list[Path]:
-    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths."""
+    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths.
+
+    observation: what the policies are trained and evaluated on ("oracle" | "cameras"; default the
+    budget's): with cameras the demonstrations are observed through the simulated rig."""
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {sorted(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget] if device is None else replace(BUDGETS[budget], device=device)
+    b = b if observation is None else replace(b, observation=observation)
     exp = Experiment(Path(out), b, workers=workers)
     t0 = time.time()
     tables = exp.out / "tables"

@@ -85,11 +85,9 @@ def noisy_depth(
 def noisy_rgb(rgb, normal, sigma):
     """Shaded colours (N, 3) float32 [0-255] plus ``normal * sigma`` (normal (3N,) float32), rounded
     and clipped -> (N, 3) uint8."""
-    n = rgb.shape[0]
-    out = np.empty((n, 3), np.uint8)
-    half, top = np.float32(0.5), np.float32(255.0)
-    for i in range(n):
-        for c in range(3):
-            v = rgb[i, c] + normal[3 * i + c] * sigma + half
-            out[i, c] = np.uint8(min(max(v, np.float32(0.0)), top))
-    return out
+    flat = rgb.reshape(-1)
+    out = np.empty(flat.size, np.uint8)
+    half, lo, top = np.float32(0.5), np.float32(0.0), np.float32(255.0)
+    for i in range(flat.size):
+        out[i] = np.uint8(min(max(flat[i] + normal[i] * sigma + half, lo), top))
+    return out.reshape(rgb.shape)
