@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 STAGES = ("render", "deproject", "crop", "outliers", "icp", "downsample")
-KEYS = (*STAGES, "oracle", "camera", "camera_cpu", "oracle_cpu")
+KEYS = (*STAGES, "oracle", "camera", "camera_cpu", "render_cpu", "oracle_cpu")
 
 
 class Bench:
@@ -74,7 +74,7 @@ class Bench:
         world._mesh = None
         t, c = time.perf_counter(), time.process_time()
         frames = self.cams.capture(world)
-        out["render"] = time.perf_counter() - t
+        out["render"], out["render_cpu"] = time.perf_counter() - t, time.process_time() - c
         fusion = fuse_detailed(frames, self.rig, seed=r)
         out["camera"], out["camera_cpu"] = time.perf_counter() - t, time.process_time() - c
         for s in STAGES[1:]:
@@ -96,7 +96,10 @@ def report(label: str, results: list[list[dict]], names: list[str], pinch_ms: fl
         f"  camera observation: {med['camera']:.1f} ms (target <= 250 ms)   "
         f"oracle observation: {med['oracle']:.1f} ms"
     )
-    print(f"  CPU time per observation: camera {med['camera_cpu']:.1f} ms, oracle {med['oracle_cpu']:.1f} ms")
+    print(
+        f"  CPU time per observation: camera {med['camera_cpu']:.1f} ms (render {med['render_cpu']:.1f}), "
+        f"oracle {med['oracle_cpu']:.1f} ms"
+    )
     print(f"  camera / oracle observation: {med['camera'] / med['oracle']:.1f}x")
     step_oracle, step_camera = pinch_ms + med["oracle"], pinch_ms + med["camera"]
     print(
@@ -144,7 +147,7 @@ def compare(baseline: Path, repeats: int) -> None:
     b, n = med["baseline"], med["this tree"]
     print(
         f"this tree / baseline: camera observation wall {n['camera'] / b['camera']:.2f}x, "
-        f"CPU {n['camera_cpu'] / b['camera_cpu']:.2f}x; "
+        f"CPU {n['camera_cpu'] / b['camera_cpu']:.2f}x (render {n['render_cpu'] / b['render_cpu']:.2f}x); "
         + ", ".join(f"{s} {n[s] / b[s]:.2f}x" for s in STAGES if b[s] > 0)
     )
 
