@@ -11,15 +11,17 @@ twice into ``OUT/oracle`` and ``OUT/cameras``:
   ``observation``); its records also hold ``final_true``, the true surface's final metrics.
 
 Prints per run: final CD to goal on the observed cloud, on the true surface (an oracle sample of
-the final clay, for the camera run), and the self-stop rate (episodes ended by the policy's gamma).
-Each stage is cached in OUT, so an interrupted run resumes. Two trainings of ~8 min each on an idle
-2-core machine (much longer on a shared one).
+the final clay, for the camera run), and the self-stop rate (episodes ended by the policy's gamma);
+writes OUT/comparison.json. Both policies get the same goal clouds (oracle samples of the held-out
+goal demonstrations' final states), and both CDs are measured to them. Each stage is cached in OUT,
+so an interrupted run resumes; ``--oracle-from DEMO_DIR`` copies a finished ``pinchbot demo``
+folder (only read) as the oracle side, so only the camera side is computed.
 
-Run: .venv/bin/python benchmarks/compare_observations.py --out compare_out
+Run: .venv/bin/python benchmarks/compare_observations.py --out compare_out [--oracle-from demo_out]
 
-Status (2026-12-15): the data stages ran (20 camera-observed demonstrations, 9.3 min on the shared
-2-core machine); both trainings ran at 2-5 s per step under contention there (6000 steps: hours),
-so they were stopped and no comparison has been measured yet.
+Measured (2026-12-15, shared 2-core machine at load 8-12, OMP_NUM_THREADS=1, nice 5, oracle side
+from a finished demo of main): observing the 20 demonstrations 12.4 min (2 workers), training
+41.5 min (the oracle's took 12 min on a quieter machine); the results are in docs/perception.md.
 """
 
 from __future__ import annotations
