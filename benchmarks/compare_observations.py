@@ -11,42 +11,42 @@ twice into ``OUT/oracle`` and ``OUT/cameras``:
   ``observation``); its records also hold ``final_true``, the true surface's final metrics.
 
 Prints per run: final CD to goal on the observed cloud, on the true surface (an oracle sample of
-the final clay, for the camera run), and the self-stop rate (episodes ended by the policy's gamma).
-Each stage is cached in OUT, so an interrupted run resumes. Two trainings of ~8 min each on an idle
-2-core machine (much longer on a shared one).
+the final clay, for the camera run), and the self-stop rate (episodes ended by the policy's gamma);
+writes OUT/comparison.json. Both policies get the same goal clouds (oracle samples of the held-out
+goal demonstrations' final states), and both CDs are measured to them. Each stage is cached in OUT,
+so an interrupted run resumes; ``--oracle-from DEMO_DIR`` copies a finished ``pinchbot demo``
+folder (only read) as the oracle side, so only the camera side is computed.
 
-Run: .venv/bin/python benchmarks/compare_observations.py --out compare_out
+Run: .venv/bin/python benchmarks/compare_observations.py --out compare_out [--oracle-from demo_out]
 
-Status (2026-12-15): the data stages ran (20 camera-observed demonstrations, 9.3 min on the shared
-2-core machine); both trainings ran at 2-5 s per step under contention there (6000 steps: hours),
-so they were stopped and no comparison has been measured yet.
+Measured (2026-12-15, shared 2-core machine at load 8-12, OMP_NUM_THREADS=1, nice 5, oracle side
+from a finished demo of main): observing the 20 demonstrations 12.4 min (2 workers), training
+41.5 min (the oracle's took 12 min on a quieter machine); the results are in docs/perception.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
+import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 
 
-def camera_demos(exp_oracle, exp_cameras) -> Path:
-    from pinchbot.data.store import read_episodes
-    from pinchbot.data.store_writer import write_episodes
-    from pinchbot.perception.rig import default_rig, rig_to_dict
-    from pinchbot.sim.camera_episodes import observe_episode
-
-    path = exp_cameras.out / "data" / "demos.zarr"
-    if not path.exists():
-        rig = default_rig()
-        eps = read_episodes(exp_oracle.demos())
-        exp_cameras.say(f"observing {len(eps)} demonstrations through the cameras")
-        seen = [observe_episode(ep, rig) for ep in eps]
-        write_episodes(path, seen, attrs={"observation": "cameras", "rig": rig_to_dict(rig)})
-    return path
+def reuse_demo(src: Path, oracle_dir: Path, cameras_dir: Path) -> None:
+    """Seed OUT/oracle with a finished demo folder's demonstrations, encoder, policy, evaluation and
+    goals (copied: the demo folder is only read), and OUT/cameras with the same demonstrations,
+    encoder and goals, so only the camera side is computed."""
+    if not (src / "runs").is_dir() or not (src / "data" / "demos.zarr").is_dir():
+        raise FileNotFoundError(f"{src} is not a finished demo folder (no runs/ or data/demos.zarr)")
+    for name in ("data", "pretrain", "runs", "evals", "goals"):
+        if (src / name).exists() and not (oracle_dir / name).exists():
+            shutil.copytree(src / name, oracle_dir / name)
+    for name in ("data", "pretrain", "goals"):
+        if not (cameras_dir / name).exists():
+            shutil.copytree(oracle_dir / name, cameras_dir / name)
 
 
 def summarise(eval_dir: Path) -> dict:
@@ -74,21 +74,20 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="compare_out")
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--workers", type=int, default=2, help="observation / evaluation processes")
+    parser.add_argument("--oracle-from", type=Path, help="a finished demo folder to reuse as the oracle side")
     parser.add_argument("--stage", choices=("all", "train", "eval"), default="all")
     args = parser.parse_args()
     out = Path(args.out)
     budget = demo_budget(False)
     oracle = Experiment(out / "oracle", budget, workers=args.workers)
     cameras = Experiment(out / "cameras", replace(budget, observation="cameras"), workers=args.workers)
+    if args.oracle_from is not None:
+        reuse_demo(args.oracle_from, oracle.out, cameras.out)
     variant = Variant("pointnet")
     t0 = time.time()
-    camera_demos(oracle, cameras)
-    enc = oracle.pretrained_encoder(variant.encoder)
-    shared = cameras.out / "pretrain" / variant.encoder
-    if not shared.exists():
-        shared.parent.mkdir(parents=True, exist_ok=True)
-        os.symlink(enc.resolve(), shared)
+    cameras.demos()
+    print(f"camera demonstrations after {(time.time() - t0) / 60:.1f} min", flush=True)
     oracle.policy(variant)
     cameras.policy(variant)
     print(f"trained both in {(time.time() - t0) / 60:.1f} min", flush=True)
