@@ -27,7 +27,7 @@ import numpy as np
 from pinchbot.config import check
 from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
 from pinchbot.sim import mpm_kernels as K
-from pinchbot.sim.gripper import GripperConfig, ToolPose
+from pinchbot.sim.gripper import ToolPose
 from pinchbot.sim.surface import sample_mesh, surface_mesh
 from pinchbot.sim.world import HEIGHT_RANGE_M, SimConfig, clip_to_workspace, cylinder_radius_m
 

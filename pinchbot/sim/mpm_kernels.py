@@ -84,9 +84,8 @@ def return_mapping(F, tau, mu, lam, yield_dev):
             g = np.zeros((3, 3))
             for i in range(3):
                 for j in range(3):
-                    g[i, j] = (
-                        q[i, 0] * ratio[0] * q[j, 0] + q[i, 1] * ratio[1] * q[j, 1] + q[i, 2] * ratio[2] * q[j, 2]
-                    )
+                    for e in range(3):
+                        g[i, j] += q[i, e] * ratio[e] * q[j, e]
             fn = g @ f
             F[n] = fn
         tr = eps[0] + eps[1] + eps[2]
@@ -110,6 +109,50 @@ def _weights(xi, inv_dx, w):
 
 
 @njit(cache=True)
+def _finger_normal(qx, qy, qz, gap, geom_t, rot, eps):
+    """World-frame outward unit normal of the nearer finger at the tool-frame point q [m] (central
+    differences of its signed distance, step ``eps``); (0, 0, 0) where the gradient vanishes."""
+    gxn = _finger_sdf(qx + eps, qy, qz, gap, geom_t)[0] - _finger_sdf(qx - eps, qy, qz, gap, geom_t)[0]
+    gyn = _finger_sdf(qx, qy + eps, qz, gap, geom_t)[0] - _finger_sdf(qx, qy - eps, qz, gap, geom_t)[0]
+    gzn = _finger_sdf(qx, qy, qz + eps, gap, geom_t)[0] - _finger_sdf(qx, qy, qz - eps, gap, geom_t)[0]
+    nwx = rot[0, 0] * gxn + rot[0, 1] * gyn + rot[0, 2] * gzn
+    nwy = rot[1, 0] * gxn + rot[1, 1] * gyn + rot[1, 2] * gzn
+    nwz = rot[2, 0] * gxn + rot[2, 1] * gyn + rot[2, 2] * gzn
+    nn = np.sqrt(nwx * nwx + nwy * nwy + nwz * nwz)
+    if nn == 0.0:
+        return 0.0, 0.0, 0.0
+    return nwx / nn, nwy / nn, nwz / nn
+
+
+@njit(cache=True)
+def _side_tag(px, py, pz, rot, gap, geom_t):
+    """Which side of each finger the point (world offset from the TCP [m]) lies on, where a finger lies
+    between it and the other side: bit 0 / 2 whether it is within finger 0 / 1's extent across its
+    pad (tool x, z), bit 1 / 3 whether it lies on the +y side of that finger's mid-surface."""
+    thick, width, tip, body, sag = geom_t
+    qx = rot[0, 0] * px + rot[1, 0] * py + rot[2, 0] * pz
+    qy = rot[0, 1] * px + rot[1, 1] * py + rot[2, 1] * pz
+    qz = rot[0, 2] * px + rot[1, 2] * py + rot[2, 2] * pz
+    half_w = 0.5 * width
+    if abs(qx) >= half_w or qz <= -body or qz >= tip:
+        return 0
+    u = qx / half_w
+    bend = sag * (1.0 - u * u)
+    tag = 1 | 4
+    if qy > -0.5 * gap - 0.5 * thick + bend:
+        tag |= 2
+    if qy > 0.5 * gap + 0.5 * thick + bend:
+        tag |= 8
+    return tag
+
+
+@njit(cache=True)
+def _apart(a, b):
+    """Whether points of side tags a and b lie on opposite sides of a finger (no transfer between)."""
+    return ((a & b & 1) != 0 and ((a ^ b) & 2) != 0) or ((a & b & 4) != 0 and ((a ^ b) & 8) != 0)
+
+
+@njit(cache=True)
 def substeps(
     n_steps, x, v, C, F, tau, vol0, pmass, gm, gv, origin, dx, dt, mu, lam, yield_dev, gravity,
     damping, stage_k, fingers_on, tcp, dtcp, gap, dgap, rot, geom, vel, friction,
@@ -125,9 +168,23 @@ def substeps(
     thick, width, tip, body, sag = geom[0], geom[1], geom[2], geom[3], geom[4]
     geom_t = (thick, width, tip, body, sag)
     eps = 0.25 * dx
+    # Compatible transfers (CPIC, Hu et al. 2018): a particle and a node with a finger between them
+    # exchange nothing, so a finger a few cells thin still separates the clay on its two sides.
+    ptag = np.zeros(x.shape[0], dtype=np.int64)
+    gtag = np.zeros(gm.shape, dtype=np.int64)
     for _step in range(n_steps):
         gm[:] = 0.0
         gv[:] = 0.0
+        if fingers_on:
+            for p in range(x.shape[0]):
+                ptag[p] = _side_tag(x[p, 0] - t[0], x[p, 1] - t[1], x[p, 2] - t[2], rot, gap, geom_t)
+            for i in range(nx):
+                for j in range(ny):
+                    for k in range(nz):
+                        gtag[i, j, k] = _side_tag(
+                            origin[0] + i * dx - t[0], origin[1] + j * dx - t[1], origin[2] + k * dx - t[2],
+                            rot, gap, geom_t,
+                        )  # fmt: skip
         # ---- particles to grid
         for p in range(x.shape[0]):
             bx, fx = _weights(x[p, 0] - origin[0], inv_dx, wx)
@@ -145,8 +202,10 @@ def substeps(
                     dpy = (j - fy) * dx
                     for k in range(3):
                         dpz = (k - fz) * dx
-                        w = wx[i] * wy[j] * wz[k]
                         gi, gj, gk = bx + i, by + j, bz + k
+                        if _apart(ptag[p], gtag[gi, gj, gk]):
+                            continue
+                        w = wx[i] * wy[j] * wz[k]
                         gm[gi, gj, gk] += w * m
                         for c in range(3):
                             gv[gi, gj, gk, c] += w * (
@@ -180,18 +239,8 @@ def substeps(
                         qz = rot[0, 2] * px + rot[1, 2] * py + rot[2, 2] * pz
                         sd, who = _finger_sdf(qx, qy, qz, gap, geom_t)
                         if sd < 0.0:
-                            gxn = _finger_sdf(qx + eps, qy, qz, gap, geom_t)[0]
-                            gxn -= _finger_sdf(qx - eps, qy, qz, gap, geom_t)[0]
-                            gyn = _finger_sdf(qx, qy + eps, qz, gap, geom_t)[0]
-                            gyn -= _finger_sdf(qx, qy - eps, qz, gap, geom_t)[0]
-                            gzn = _finger_sdf(qx, qy, qz + eps, gap, geom_t)[0]
-                            gzn -= _finger_sdf(qx, qy, qz - eps, gap, geom_t)[0]
-                            nwx = rot[0, 0] * gxn + rot[0, 1] * gyn + rot[0, 2] * gzn
-                            nwy = rot[1, 0] * gxn + rot[1, 1] * gyn + rot[1, 2] * gzn
-                            nwz = rot[2, 0] * gxn + rot[2, 1] * gyn + rot[2, 2] * gzn
-                            nn = np.sqrt(nwx * nwx + nwy * nwy + nwz * nwz)
-                            if nn > 0.0:
-                                nwx, nwy, nwz = nwx / nn, nwy / nn, nwz / nn
+                            nwx, nwy, nwz = _finger_normal(qx, qy, qz, gap, geom_t, rot, eps)
+                            if nwx != 0.0 or nwy != 0.0 or nwz != 0.0:
                                 fvx, fvy, fvz = vel[who, 0], vel[who, 1], vel[who, 2]
                                 rx, ry, rz = vx - fvx, vy - fvy, vz - fvz
                                 vn = rx * nwx + ry * nwy + rz * nwz
@@ -211,26 +260,52 @@ def substeps(
             bz, fz = _weights(x[p, 2] - origin[2], inv_dx, wz)
             nv = np.zeros(3)
             nc = np.zeros((3, 3))
+            wsum = 0.0
             for i in range(3):
                 dpx = (i - fx) * dx
                 for j in range(3):
                     dpy = (j - fy) * dx
                     for k in range(3):
                         dpz = (k - fz) * dx
-                        w = wx[i] * wy[j] * wz[k]
                         gi, gj, gk = bx + i, by + j, bz + k
+                        if _apart(ptag[p], gtag[gi, gj, gk]):
+                            continue
+                        w = wx[i] * wy[j] * wz[k]
+                        wsum += w
                         for c in range(3):
                             gvc = gv[gi, gj, gk, c]
                             nv[c] += w * gvc
                             nc[c, 0] += 4.0 * inv_dx * inv_dx * w * gvc * dpx
                             nc[c, 1] += 4.0 * inv_dx * inv_dx * w * gvc * dpy
                             nc[c, 2] += 4.0 * inv_dx * inv_dx * w * gvc * dpz
+            if 0.0 < wsum < 1.0 - 1e-12:  # some nodes were across a finger: the rest stand for them
+                nv /= wsum
+                nc /= wsum
             for c in range(3):
                 v[p, c] = nv[c]
             C[p] = nc
             x[p, 0] = min(max(x[p, 0] + dt * nv[0], origin[0] + 1.5 * dx), hi_x)
             x[p, 1] = min(max(x[p, 1] + dt * nv[1], origin[1] + 1.5 * dx), hi_y)
             x[p, 2] = min(max(x[p, 2] + dt * nv[2], origin[2] + 1.5 * dx), hi_z)
+            if fingers_on:
+                # A particle that entered a finger (the grid cannot hold clay off a finger thinner than
+                # a few cells) goes back to its surface, and loses its velocity into the finger.
+                px, py, pz = x[p, 0] - t[0], x[p, 1] - t[1], x[p, 2] - t[2]
+                qx = rot[0, 0] * px + rot[1, 0] * py + rot[2, 0] * pz
+                qy = rot[0, 1] * px + rot[1, 1] * py + rot[2, 1] * pz
+                qz = rot[0, 2] * px + rot[1, 2] * py + rot[2, 2] * pz
+                sd, who = _finger_sdf(qx, qy, qz, gap, geom_t)
+                if sd < 0.0:
+                    nwx, nwy, nwz = _finger_normal(qx, qy, qz, gap, geom_t, rot, eps)
+                    x[p, 0] -= sd * nwx
+                    x[p, 1] -= sd * nwy
+                    x[p, 2] -= sd * nwz
+                    vn = (v[p, 0] - vel[who, 0]) * nwx + (v[p, 1] - vel[who, 1]) * nwy
+                    vn += (v[p, 2] - vel[who, 2]) * nwz
+                    if vn < 0.0:
+                        v[p, 0] -= vn * nwx
+                        v[p, 1] -= vn * nwy
+                        v[p, 2] -= vn * nwz
             g = np.eye(3) + dt * nc
             F[p] = g @ F[p]
         return_mapping(F, tau, mu, lam, yield_dev)
