@@ -1,4 +1,5 @@
-"""Sub-commands of the simulator: ``collect`` (demonstrations) and ``render`` (pictures)."""
+"""Sub-commands of the simulator: ``collect`` (demonstrations), ``render`` (pictures), ``compare`` and
+``calibrate`` (the voxel clay against the MPM continuum)."""
 
 from __future__ import annotations
 
@@ -98,6 +99,51 @@ def register(sub) -> None:
     r.add_argument("--seed", type=int, default=0)
     r.set_defaults(func=_render)
 
+    sim = sub.add_parser(
+        "sim",
+        help="the voxel clay against an MPM continuum: `sim compare`, `sim calibrate`",
+        description="Cross-checks of the voxel clay against an elastoplastic MPM continuum (docs/mpm.md).",
+    )
+    sim_sub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
+    c = sim_sub.add_parser(
+        "compare",
+        help="the voxel clay against an elastoplastic MPM continuum (same pinches, both backends)",
+        description="Run single pinches (a demonstration's first pinch varied in d, Rx, z, position) and a "
+        "short sequence (its first 3 pinches) in the voxel clay and in the MPM clay (docs/mpm.md); report "
+        "CD / EMD between their results, wall thickness and height changes and volume, per case and "
+        "summarised (compare.json), cross-sections side by side (compare.png) and the clouds (clouds.npz, "
+        "read by `pinchbot sim calibrate`). MPM is slow on CPU: about a minute per pinch at 5 mm.",
+    )
+    c.add_argument("--out", required=True, help="output folder")
+    c.add_argument(
+        "--cases",
+        choices=("quick", "single", "sequence", "all"),
+        default="all",
+        help="which cases (default all)",
+    )
+    c.add_argument("--cell-mm", type=float, default=5.0, help="MPM grid spacing in mm (2-10, default 5)")
+    c.add_argument(
+        "--mach",
+        type=float,
+        default=0.03,
+        help="finger speed / wave speed (default 0.03, quasi-static; larger is faster and less accurate)",
+    )
+    c.add_argument("--height-cm", type=float, default=6.0, help="cylinder height in cm (default 6)")
+    c.add_argument("--dense", type=int, default=8192, help="dense sample size for CD (default 8192)")
+    c.add_argument("--seed", type=int, default=0, help="demonstration and sampling seed (default 0)")
+    c.add_argument("--overwrite", action="store_true", help="replace an earlier comparison folder")
+    c.set_defaults(func=_compare)
+
+    k = sim_sub.add_parser(
+        "calibrate",
+        help="fit the voxel clay's free parameters to a `sim compare` run's MPM results",
+        description="Grid-search the voxel clay's push distance (sim.max_push_cells) against the MPM results "
+        "of a `pinchbot sim compare` folder: fitted on its train cases, checked on its test cases; prints "
+        "the before/after table and writes calibrate.json into the folder.",
+    )
+    k.add_argument("folder", help="a `pinchbot sim compare` output folder")
+    k.set_defaults(func=_calibrate)
+
 
 def _collect(args) -> int:
     from pinchbot.sim.collect import collect_demonstrations
@@ -153,4 +199,50 @@ def _render(args) -> int:
     print(render_views(ep.clouds[-1], out / f"{name}_final.png", f"{ep.goal_diameter_m * 100:.0f} cm bowl"))
     print(render_filmstrip(ep.clouds, out / f"{name}_filmstrip.png", titles))
     np.save(out / f"{name}_final.npy", ep.clouds[-1])
+    return 0
+
+
+COMPARE_MARKER = ("compare.json", {"format": "pinchbot-mpm-compare"})
+
+
+def _compare(args) -> int:
+    from pinchbot.sim.compare import compare, comparison_figure, default_cases, save_results
+    from pinchbot.sim.mpm import MPMConfig
+    from pinchbot.utils.io import atomic_write_json, prepare_output
+
+    if args.dense < 1:
+        raise ValueError(f"--dense must be >= 1, got {args.dense}")
+    out = Path(args.out)
+    prepare_output(out, overwrite=args.overwrite, marker=COMPARE_MARKER)
+    config = MPMConfig(cell_m=args.cell_mm / 1000, mach=args.mach)
+    cases = default_cases(args.cases, args.height_cm / 100, args.seed)
+    report, results = compare(cases, config, n_dense=args.dense, seed=args.seed)
+    out.mkdir(parents=True, exist_ok=True)
+    save_results(results, out / "clouds.npz")
+    comparison_figure(results, out / "compare.png")
+    atomic_write_json(out / "compare.json", report)
+    s = report["summary"]
+    print(
+        f"{len(cases)} cases, MPM {report['mpm_cell_mm']:.1f} mm vs voxel {report['voxel_cell_mm']:.1f} mm: "
+        f"CD {s['cd_mm_mean']:.2f} mm mean ({s['cd_mm_max']:.2f} max), EMD {s['emd_mm_mean']:.2f} mm, "
+        f"dense CD {s['cd_dense_mm_mean']:.2f} mm; "
+        f"MPM volume change <= {s['mpm_volume_change_pct_max']:.2f} %; voxel {s['speedup']:.0f}x faster"
+    )
+    print(f"wrote {out / 'compare.json'}, {out / 'compare.png'}, {out / 'clouds.npz'}")
+    return 0
+
+
+def _calibrate(args) -> int:
+    from pinchbot.sim.calibrate import calibrate_push, format_table
+    from pinchbot.utils.io import atomic_write_json, read_json
+
+    folder = Path(args.folder)
+    if not (folder / "compare.json").is_file() or not (folder / "clouds.npz").is_file():
+        raise FileNotFoundError(
+            f"{folder}: not a `pinchbot sim compare` folder (no compare.json / clouds.npz)"
+        )
+    result = calibrate_push(read_json(folder / "compare.json"), folder / "clouds.npz")
+    print(format_table(result))
+    atomic_write_json(folder / "calibrate.json", result)
+    print(f"wrote {folder / 'calibrate.json'}")
     return 0

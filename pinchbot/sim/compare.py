@@ -248,3 +248,34 @@ def comparison_figure(results, path, titles=("voxel clay", "MPM")):
             ax.set_ylabel("height [mm]", fontsize=8)
     fig.tight_layout()
     return atomic_save_figure(fig, path)
+
+
+def save_results(results, path) -> None:
+    """The clouds and measures of every case and backend (before / after) as one .npz, keys
+    ``case/backend/state/field`` (what ``pinchbot.sim.calibrate`` reads back)."""
+    import io
+
+    from pinchbot.utils.io import atomic_write_bytes
+
+    arrays = {}
+    for case, voxel, mpm in results:
+        for backend, res in (("voxel", voxel), ("mpm", mpm)):
+            for state in ("before", "after"):
+                for key, value in res[state].items():
+                    arrays[f"{case.name}/{backend}/{state}/{key}"] = np.asarray(value)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_results(path) -> dict:
+    """``save_results``'s file -> {case: {backend: {state: {field: array}}}}."""
+    out: dict = {}
+    with np.load(path) as data:
+        for key in data.files:
+            case, backend, state, name = key.split("/")
+            value = data[key]
+            out.setdefault(case, {}).setdefault(backend, {}).setdefault(state, {})[name] = (
+                value if value.ndim else float(value)
+            )
+    return out

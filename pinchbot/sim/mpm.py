@@ -198,7 +198,9 @@ class MPMClay:
         vel = np.stack([pose.closing_axis, -pose.closing_axis]) * speed
         self._move(pose, pose.position_m, np.zeros(3), g.open_m, -2.0, travel, vel)
         # Release (no adhesion) and settle.
-        self._run(int(np.ceil(c.relax_s / c.dt_s)), False, pose, pose.position_m, np.zeros(3), d, 0.0, vel)
+        self._run(
+            int(np.ceil(c.relax_s / c.dt_s)), False, pose.rotation, pose.position_m, np.zeros(3), d, 0.0, vel
+        )
         self.n_pinches += 1
         volume = self.volume_m3()
         return {
@@ -225,10 +227,11 @@ class MPMClay:
             n = int(min(chunk, np.ceil((travel_m - done) / step - 1e-9)))
             n = max(n, 1)
             ds = min(step, (travel_m - done) / n)
-            self._run(n, True, pose, tcp, tcp_dir * ds, gap, gap_rate * ds, vel * (ds / step))
+            self._run(n, True, pose.rotation, tcp, tcp_dir * ds, gap, gap_rate * ds, vel * (ds / step))
             done += n * ds
 
-    def _run(self, n, fingers_on, pose, tcp, dtcp, gap, dgap, vel) -> None:
+    def _run(self, n, fingers_on, rot, tcp, dtcp, gap, dgap, vel) -> None:
+        """``n`` substeps; the fingers (world-from-tool ``rot``) as in ``mpm_kernels.substeps``."""
         c = self.config
         mu, lam = c.mu_lam
         K.substeps(
@@ -236,6 +239,7 @@ class MPMClay:
             self.origin, self.dx, c.dt_s, mu, lam, c.yield_pa / (2 * mu), c.gravity_m_s2,
             0.0 if fingers_on else c.relax_damping_per_s, self.stage_k, fingers_on,
             np.asarray(tcp, dtype=np.float64), np.asarray(dtcp, dtype=np.float64), float(gap), float(dgap),
-            pose.rotation, self._geom, np.ascontiguousarray(vel, dtype=np.float64), c.finger_friction,
+            np.asarray(rot, dtype=np.float64), self._geom, np.ascontiguousarray(vel, dtype=np.float64),
+            c.finger_friction,
         )  # fmt: skip
         self.n_substeps += n
