@@ -1,0 +1,135 @@
+"""MPM clay speed and agreement: substeps/s and s/pinch at each resolution, the voxel clay's pinches/s
+on the same pinch, CD between them, and MPM's own resolution floor, in one run.
+
+The pinch: the first pinch of demonstration seed 0 (a 6 cm cylinder, 10 cm bowl), the ``base`` case
+of ``pinchbot sim compare``. For each MPM grid spacing: particles, substeps, seconds (after a
+warm-up that compiles the kernels), dense CD (8192 points) to the voxel result and to the finest
+MPM result (the resolution floor: how far MPM's answer still moves with its own resolution).
+
+Run: .venv/bin/python benchmarks/bench_mpm.py [--cells-mm 8,6,5,4] [--mach 0.03] [--device cpu]
+     [--json out.json]
+The MPM kernels are serial numba CPU code: --device takes cpu only (there is no GPU path; docs/mpm.md).
+The machine may be shared: the ratios are measured in one process; the load average is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--cells-mm", default="8,6,5,4", help="MPM grid spacings in mm, coarse to fine")
+    p.add_argument("--mach", type=float, default=0.03, help="finger speed / wave speed (default 0.03)")
+    p.add_argument("--device", default="cpu", help="cpu (the only device of these kernels)")
+    p.add_argument("--dense", type=int, default=8192, help="dense sample size for CD")
+    p.add_argument("--json", help="also write the figures to this JSON file")
+    args = p.parse_args()
+    if args.device != "cpu":
+        p.error(f"--device {args.device}: the MPM kernels are serial numba CPU kernels; only cpu runs them")
+    cells = sorted((float(c) / 1000 for c in args.cells_mm.split(",")), reverse=True)
+
+    from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm
+    from pinchbot.sim.compare import default_cases
+    from pinchbot.sim.mpm import MPMClay, MPMConfig
+    from pinchbot.sim.world import ClayWorld
+
+    case = default_cases("quick")[0]
+    action = case.actions[0]
+
+    # Voxel clay: the same pinch from a fresh cylinder, many times (reset excluded).
+    w = ClayWorld()
+    w.reset(case.height_m)
+    w.pinch(action)  # compile
+    times = []
+    for _ in range(20):
+        w.reset(case.height_m)
+        t0 = time.perf_counter()
+        w.pinch(action)
+        times.append(time.perf_counter() - t0)
+    voxel_s = float(np.median(times))
+    voxel_dense = w.sample_surface(args.dense, seed=1)
+
+    # Warm-up: compile the MPM kernels on a tiny run.
+    t0 = time.perf_counter()
+    m = MPMClay(MPMConfig(cell_m=0.01, mach=0.2))
+    m.reset(case.height_m)
+    m._run(2, True, np.eye(3), np.zeros(3), np.zeros(3), 0.04, 0.0, np.zeros((2, 3)))
+    compile_s = time.perf_counter() - t0
+
+    rows, clouds = [], {}
+    for cell in cells:
+        m = MPMClay(MPMConfig(cell_m=cell, mach=args.mach))
+        m.reset(case.height_m)
+        t0 = time.perf_counter()
+        info = m.pinch(action)
+        seconds = time.perf_counter() - t0
+        clouds[cell] = m.sample_surface(args.dense, seed=1)
+        rows.append(
+            {
+                "cell_mm": 1000 * cell,
+                "particles": m.n_particles,
+                "substeps": info["substeps"],
+                "seconds_per_pinch": seconds,
+                "substeps_per_s": info["substeps"] / seconds,
+                "volume_change_pct": 100
+                * info["volume_change_m3"]
+                / (m.volume_m3() - info["volume_change_m3"]),
+                "cd_dense_to_voxel_mm": chamfer_mm(clouds[cell], voxel_dense),
+                "speedup_voxel": seconds / voxel_s,
+            }
+        )
+        print(
+            f"MPM {1000 * cell:.1f} mm: {m.n_particles} particles, {info['substeps']} substeps, "
+            f"{seconds:.1f} s/pinch ({info['substeps'] / seconds:.0f} substeps/s), "
+            f"dense CD to voxel {rows[-1]['cd_dense_to_voxel_mm']:.2f} mm",
+            flush=True,
+        )
+    finest = cells[-1]
+    for row, cell in zip(rows, cells):
+        row["cd_dense_to_finest_mpm_mm"] = chamfer_mm(clouds[cell], clouds[finest]) if cell != finest else 0.0
+    load = os.getloadavg()
+    print(
+        f"\nvoxel clay: {voxel_s * 1000:.1f} ms/pinch ({1 / voxel_s:.1f} pinches/s); "
+        f"MPM compile {compile_s:.1f} s"
+    )
+    print(
+        f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
+        f"sampling floor {SAMPLING_FLOOR_MM['cd']} mm CD"
+    )
+    print(
+        "| MPM cell mm | particles | substeps | s/pinch | substeps/s | CD to voxel mm "
+        "| CD to finest MPM mm | x voxel |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['cell_mm']:.1f} | {r['particles']} | {r['substeps']} | {r['seconds_per_pinch']:.1f} | "
+            f"{r['substeps_per_s']:.0f} | {r['cd_dense_to_voxel_mm']:.2f} | "
+            f"{r['cd_dense_to_finest_mpm_mm']:.2f} | {r['speedup_voxel']:.0f} |"
+        )
+    if len(rows) >= 2:
+        ref = rows[-2]
+        print(
+            f"\nOne pinch in the voxel clay lands {ref['cd_dense_to_voxel_mm']:.1f} mm CD from MPM's at "
+            f"{ref['cell_mm']:.0f} mm (MPM's own resolution floor: "
+            f"{ref['cd_dense_to_finest_mpm_mm']:.1f} mm, {ref['cell_mm']:.0f} vs "
+            f"{rows[-1]['cell_mm']:.0f} mm); "
+            f"the voxel clay is {ref['speedup_voxel']:.0f} times faster."
+        )
+    if args.json:
+        from pinchbot.utils.io import atomic_write_json
+
+        atomic_write_json(
+            args.json,
+            {"voxel_seconds_per_pinch": voxel_s, "compile_s": compile_s, "rows": rows, "load": load},
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
