@@ -59,9 +59,9 @@ def test_wall_thickness_through_the_cylinder_centre_is_its_diameter():
     w = ClayWorld()
     w.reset(0.06)
     centre_pinch = np.array([0.630, -0.0054, 0.125, 0.0, 0.0, 0.0, 0.01])
-    got = wall_measures(w.occ, w.origin, w.h, centre_pinch)
+    got = wall_measures(w.occ, w.origin, w.h, w.sample_surface(8192, seed=0), centre_pinch)
     assert got["thickness_mm"] == pytest.approx(2000 * cylinder_radius_m(0.06, 150e-6), abs=2.5)
-    assert got["wall_height_mm"] == pytest.approx(60.0, abs=1.0)
+    assert got["wall_height_mm"] == pytest.approx(60.0, abs=1.5)
 
 
 def test_sim_compare_runs_one_pinch_end_to_end_and_calibrate_refuses_a_set_without_held_out_cases(

@@ -4,8 +4,9 @@ A case is an initial cylinder height and a few physical actions ``[x, y, z, Rx, 
 deg): single pinches (the first pinch of a demonstration, varied in d, Rx, z and position) and short
 sequences (the first pinches of a demonstration, replayed open loop). Per case and backend: the final
 surface (2048 and dense samples, same seeds), volume, and at the last pinch the wall's thickness
-along the closing axis through the TCP and the wall height there; between the backends CD / EMD
-(``pinchbot.metrics``) and the differences of those changes. Units in names (mm, cm^3).
+along the closing axis through the TCP and the wall height there (the highest surface point near
+it); between the backends CD / EMD (``pinchbot.metrics``) and the differences of those changes.
+Units in names (mm, cm^3).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.ndimage import map_coordinates
 
+from pinchbot.frames import STAGE_TOP_Z_M
 from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm, emd_mm
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.sim.gripper import ToolPose
@@ -73,21 +75,19 @@ def occupancy_line(occ, origin, h, points_m) -> np.ndarray:
     return map_coordinates(occ, idx.T, order=1, mode="constant", cval=0.0)
 
 
-def wall_measures(occ, origin, h, action) -> dict:
-    """At the pinch ``action``: clay thickness [mm] along the closing axis through the TCP, and wall
-    height [mm]: the fullest clay column (its volume / cell area) within WALL_DISC_M of the TCP."""
+def wall_measures(occ, origin, h, dense, action) -> dict:
+    """At the pinch ``action``: clay thickness [mm] along the closing axis through the TCP (occupancy
+    clipped at full cells), and wall height [mm]: the highest point of the dense surface sample
+    ``dense`` (N, 3) [m] within WALL_DISC_M of the TCP (xy), above the stage (0 if none)."""
     a, _ = clip_to_workspace(action)
     pose = ToolPose.from_action(a[:7])
     step = h / 4
     t = np.arange(-THICKNESS_REACH_M, THICKNESS_REACH_M, step)
     line = pose.position_m + t[:, None] * pose.closing_axis
     thickness = float(np.clip(occupancy_line(occ, origin, h, line), 0, 1).sum() * step)
-    nx, ny = occ.shape[:2]
-    cx = origin[0] + (np.arange(nx) + 0.5) * h
-    cy = origin[1] + (np.arange(ny) + 0.5) * h
-    near = (cx[:, None] - pose.position_m[0]) ** 2 + (cy[None, :] - pose.position_m[1]) ** 2 <= WALL_DISC_M**2
-    columns = occ.sum(axis=2, dtype=np.float64) * h
-    height = float(columns[near].max()) if near.any() else 0.0
+    dense = np.asarray(dense, dtype=np.float64)
+    near = np.linalg.norm(dense[:, :2] - pose.position_m[:2], axis=1) <= WALL_DISC_M
+    height = float(dense[near, 2].max() - STAGE_TOP_Z_M) if near.any() else 0.0
     return {"thickness_mm": 1000 * thickness, "wall_height_mm": 1000 * height}
 
 
@@ -97,7 +97,7 @@ def _state(world, occ, origin, h, action, n_points, n_dense, seed) -> dict:
         "dense": world.sample_surface(n_dense, seed=seed + 1),
         "volume_cm3": 1e6 * world.volume_m3(),
     }
-    out.update(wall_measures(occ, origin, h, action))
+    out.update(wall_measures(occ, origin, h, out["dense"], action))
     return out
 
 
