@@ -17,12 +17,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.ndimage import map_coordinates
 
-from pinchbot.frames import STAGE_TOP_Z_M
+from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
 from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm, emd_mm
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.sim.gripper import ToolPose
 from pinchbot.sim.mpm import MPMClay, MPMConfig
 from pinchbot.sim.world import ClayWorld, SimConfig, clip_to_workspace
+from pinchbot.utils.io import atomic_save_figure, atomic_write_bytes
 
 THICKNESS_REACH_M = 0.03  # the thickness line runs +- this along the closing axis from the TCP
 WALL_DISC_M = 0.008  # the wall height is read within this distance of the TCP (xy)
@@ -206,8 +207,6 @@ def cross_section(cloud, action, half_width_m=0.0025) -> np.ndarray:
     """Points of ``cloud`` (N, 3) [m] within ``half_width_m`` of the vertical plane through the stage
     centre and the TCP of ``action`` -> (n, 2): signed radius along the plane and height above the
     stage [mm]."""
-    from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
-
     c = np.asarray(STAGE_CENTER_XY_M)
     u = np.asarray(action[:2]) - c
     u = u / max(np.linalg.norm(u), 1e-9)
@@ -225,9 +224,6 @@ def comparison_figure(results, path, titles=("voxel clay", "MPM")):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
-    from pinchbot.utils.io import atomic_save_figure
 
     fig, axes = plt.subplots(len(results), 2, figsize=(9, 2.6 * len(results)), squeeze=False)
     for row, (case, voxel, mpm) in enumerate(results):
@@ -254,8 +250,6 @@ def save_results(results, path) -> None:
     """The clouds and measures of every case and backend (before / after) as one .npz, keys
     ``case/backend/state/field`` (what ``pinchbot.sim.calibrate`` reads back)."""
     import io
-
-    from pinchbot.utils.io import atomic_write_bytes
 
     arrays = {}
     for case, voxel, mpm in results:
