@@ -27,6 +27,11 @@ def main() -> int:
     p.add_argument("--mach", type=float, default=0.03, help="finger speed / wave speed (default 0.03)")
     p.add_argument("--device", default="cpu", help="cpu (the only device of these kernels)")
     p.add_argument("--dense", type=int, default=8192, help="dense sample size for CD")
+    p.add_argument(
+        "--voxel-push",
+        default="",
+        help="also the dense CD to each MPM result of the voxel clay at these max_push_cells (e.g. 4,5)",
+    )
     p.add_argument("--json", help="also write the figures to this JSON file")
     args = p.parse_args()
     if args.device != "cpu":
@@ -36,7 +41,7 @@ def main() -> int:
     from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm
     from pinchbot.sim.compare import default_cases
     from pinchbot.sim.mpm import MPMClay, MPMConfig
-    from pinchbot.sim.world import ClayWorld
+    from pinchbot.sim.world import ClayWorld, SimConfig
 
     case = default_cases("quick")[0]
     action = case.actions[0]
@@ -53,6 +58,13 @@ def main() -> int:
         times.append(time.perf_counter() - t0)
     voxel_s = float(np.median(times))
     voxel_dense = w.sample_surface(args.dense, seed=1)
+    pushes = [int(v) for v in args.voxel_push.split(",") if v.strip()]
+    push_dense = {}
+    for push in pushes:
+        wp = ClayWorld(SimConfig(max_push_cells=push))
+        wp.reset(case.height_m)
+        wp.pinch(action)
+        push_dense[push] = wp.sample_surface(args.dense, seed=1)
 
     # Warm-up: compile the MPM kernels on a tiny run.
     t0 = time.perf_counter()
@@ -83,6 +95,8 @@ def main() -> int:
                 "speedup_voxel": seconds / voxel_s,
             }
         )
+        for push in pushes:
+            rows[-1][f"cd_dense_to_voxel_push{push}_mm"] = chamfer_mm(clouds[cell], push_dense[push])
         print(
             f"MPM {1000 * cell:.1f} mm: {m.n_particles} particles, {info['substeps']} substeps, "
             f"{seconds:.1f} s/pinch ({info['substeps'] / seconds:.0f} substeps/s), "
@@ -112,6 +126,9 @@ def main() -> int:
             f"{r['substeps_per_s']:.0f} | {r['cd_dense_to_voxel_mm']:.2f} | "
             f"{r['cd_dense_to_finest_mpm_mm']:.2f} | {r['speedup_voxel']:.0f} |"
         )
+    for push in pushes:
+        cds = ", ".join(f"{r['cell_mm']:.0f} mm: {r[f'cd_dense_to_voxel_push{push}_mm']:.2f}" for r in rows)
+        print(f"voxel clay with max_push_cells={push}: dense CD to MPM [mm] {cds}")
     if len(rows) >= 2:
         ref = rows[-2]
         print(
