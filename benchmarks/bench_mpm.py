@@ -7,7 +7,7 @@ warm-up that compiles the kernels), dense CD (8192 points) to the voxel result a
 MPM result (the resolution floor: how far MPM's answer still moves with its own resolution).
 
 Run: .venv/bin/python benchmarks/bench_mpm.py [--cells-mm 8,6,5,4] [--mach 0.03] [--device cpu]
-     [--json out.json]
+     [--voxel-push 4,5] [--json out.json]
 The MPM kernels are serial numba CPU code: --device takes cpu only (there is no GPU path; docs/mpm.md).
 The machine may be shared: the ratios are measured in one process; the load average is printed.
 """
