@@ -19,6 +19,7 @@ def register(sub) -> None:
     p.add_argument(
         "--workers", type=int, default=None, help="evaluation processes (default 2; 1 with --quick)"
     )
+    _observation_arg(p)
     p.set_defaults(func=_demo)
 
     x = sub.add_parser(
@@ -49,6 +50,7 @@ def register(sub) -> None:
         default=None,
         help="scaling: comma-separated numbers of demonstrations (default 10,20,50); use --budget cpu",
     )
+    _observation_arg(x)
     x.set_defaults(func=_experiment)
 
     c = sub.add_parser(
@@ -82,10 +84,21 @@ def _steer_compare(args) -> int:
     return 0 if summary["rows"] else 2
 
 
+def _observation_arg(parser) -> None:
+    parser.add_argument(
+        "--observation",
+        default="oracle",
+        choices=("oracle", "cameras"),
+        help="what the policy is trained and evaluated on: oracle surface samples (default) or the "
+        "simulated five-camera rig's fused clouds (the demonstrations are observed through it; "
+        "slower, see docs/perception.md); one folder holds one mode",
+    )
+
+
 def _demo(args) -> int:
     from pinchbot.pipeline.demo import run_demo
 
-    summary = run_demo(args.out, args.quick, args.workers)
+    summary = run_demo(args.out, args.quick, args.workers, observation=args.observation)
     print(summary["table_markdown"])
     print(summary["verdict"])
     print(f"report: {summary['report']}")
@@ -113,12 +126,20 @@ def _experiment(args) -> int:
         budget = (
             BUDGETS[args.budget] if args.device is None else replace(BUDGETS[args.budget], device=args.device)
         )
+        budget = replace(budget, observation=args.observation)
         paths = run_scaling(args.out, budget, demos or DEFAULT_DEMOS, workers=args.workers)
         print((Path(args.out) / "tables" / "scaling.md").read_text())
         for p in paths:
             print(p)
         return 0
-    paths = run_experiment(args.name, args.out, budget=args.budget, workers=args.workers, device=args.device)
+    paths = run_experiment(
+        args.name,
+        args.out,
+        budget=args.budget,
+        workers=args.workers,
+        device=args.device,
+        observation=args.observation,
+    )
     for p in paths:
         print(p)
     return 0

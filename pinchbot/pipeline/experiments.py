@@ -43,7 +43,9 @@ from pinchbot.pipeline.budgets import BUDGETS, Budget, Variant, table1_spec, tab
 from pinchbot.pipeline.paper_figures import shapes_figures, tsne_figure
 from pinchbot.policy.run_dir import read_run_info
 from pinchbot.policy.train import TrainConfig, train_policy
+from pinchbot.sim.camera_episodes import observe_store
 from pinchbot.sim.demonstrator import demonstrate
+from pinchbot.sim.env import OBSERVATIONS
 from pinchbot.utils.io import atomic_write_json
 
 
@@ -62,7 +64,19 @@ class Experiment:
 
     def __post_init__(self):
         self.out = Path(self.out)
+        if self.budget.observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {self.budget.observation!r}")
         self.out.mkdir(parents=True, exist_ok=True)
+        # Policies and evaluations are cached by variant name: one folder holds one observation mode.
+        mark = self.out / "observation.txt"
+        seen = mark.read_text().strip() if mark.exists() else None
+        if seen not in (None, self.budget.observation):
+            raise ValueError(
+                f"{self.out} holds results with {seen} observations; use another --out for "
+                f"--observation {self.budget.observation}"
+            )
+        if seen is None:
+            mark.write_text(self.budget.observation + "\n")
         self.shared = Path(self.shared) if self.shared is not None else self.out
 
     def say(self, msg: str) -> None:
@@ -70,7 +84,15 @@ class Experiment:
 
     # ---------------------------------------------------------------- data, encoders, policies
     def demos(self) -> Path:
+        """The training demonstrations' store; with ``budget.observation == "cameras"`` the same
+        demonstrations seen through the simulated camera rig (``data/demos-cameras.zarr``)."""
+        path = self._oracle_demos()
+        if self.budget.observation == "cameras":
+            workers = self.workers or self.budget.workers
+            return observe_store(path, path.with_name("demos-cameras.zarr"), workers=workers, say=self.say)
+        return path
 
+    def _oracle_demos(self) -> Path:
         path = self.out / "data" / "demos.zarr"
         if path.exists():
             return path
@@ -158,12 +180,16 @@ def run_experiment(
     budget: str = "small",
     workers: int | None = None,
     device: str | None = None,
+    observation: str | None = None,
 ) -> list[Path]:
     """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths.
-    (``scaling`` is :func:`pinchbot.pipeline.scaling.run_scaling`.)"""
+
+    observation: what the policies are trained and evaluated on ("oracle" | "cameras"; default the
+    budget's): with cameras the demonstrations are observed through the simulated rig."""
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {sorted(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget] if device is None else replace(BUDGETS[budget], device=device)
+    b = b if observation is None else replace(b, observation=observation)
     exp = Experiment(Path(out), b, workers=workers)
     t0 = time.time()
     tables = exp.out / "tables"
