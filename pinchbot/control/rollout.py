@@ -24,7 +24,7 @@ from pinchbot.config import check, from_dict
 from pinchbot.control.projection import ProjectionConfig, project_action
 from pinchbot.control.subgoals import SubgoalSchedule
 from pinchbot.frames import ACTION_DIM
-from pinchbot.metrics import bowl_diameter_mm, chamfer_mm, compare_clouds, emd_mm
+from pinchbot.metrics import SAMPLING_FLOOR_MM, bowl_diameter_mm, chamfer_mm, compare_clouds, emd_mm
 
 STOP_GAMMA, STOP_CAP, STOP_ENV = "gamma", "cap", "env"
 
@@ -62,7 +62,10 @@ class RolloutConfig:
 
 @dataclass
 class StepRecord:
-    """One executed action. Actions are (8,) [m, deg, m, gamma]; metrics compare the cloud AFTER it."""
+    """One executed action. Actions are (8,) [m, deg, m, gamma]; metrics compare the cloud AFTER it
+    with the goal; ``shape_change_mm`` is the CD between the clouds before and after it (a pinch that
+    changes the shape by less than the sampling floor, ``pinchbot.metrics.SAMPLING_FLOOR_MM``, is
+    indistinguishable from no pinch: :func:`wasted_share`)."""
 
     step: int
     raw_action: list
@@ -75,6 +78,16 @@ class StepRecord:
     planning_time_s: float
     execution_time_s: float
     torn: bool | None = None
+    shape_change_mm: float | None = None
+
+
+def wasted_share(steps) -> float | None:
+    """Share of executed actions (step dicts or :class:`StepRecord`) whose ``shape_change_mm`` is
+    below the CD sampling floor; None if the steps do not record it (older episode files)."""
+    changes = [s["shape_change_mm"] if isinstance(s, dict) else s.shape_change_mm for s in steps]
+    if not changes or any(c is None for c in changes):
+        return None
+    return float(np.mean([c < SAMPLING_FLOOR_MM["cd"] for c in changes]))
 
 
 @dataclass
@@ -111,6 +124,7 @@ class RolloutResult:
             "n_actions": self.n_actions,
             "stop_reason": self.stop_reason,
             "n_projected": int(sum(s.projected for s in self.steps)),
+            "wasted_share": wasted_share(self.steps),
             "initial": self.initial,
             "final": self.final,
             "steps": [asdict(s) for s in self.steps],
@@ -201,7 +215,7 @@ def rollout(
         t1 = time.perf_counter()
         obs, _reward, terminated, truncated, info = env.step(proj.action)
         t2 = time.perf_counter()
-        cloud = np.asarray(obs["point_cloud"], dtype=np.float32)
+        before, cloud = cloud, np.asarray(obs["point_cloud"], dtype=np.float32)
         if clouds is not None:
             clouds.append(cloud)
         steps.append(
@@ -217,6 +231,7 @@ def rollout(
                 planning_time_s=t1 - t0,
                 execution_time_s=t2 - t1,
                 torn=_torn(info),
+                shape_change_mm=chamfer_mm(before, cloud),
             )
         )
         if proj.action[7] > cfg.gamma_threshold:
@@ -271,8 +286,9 @@ def score_episode(
             diameter_mm=bowl_diameter_mm(c),
             planning_time_s=0.0,
             execution_time_s=0.0,
+            shape_change_mm=chamfer_mm(b, c),
         )
-        for t, (a, c) in enumerate(zip(acts, clouds[1:]))
+        for t, (a, b, c) in enumerate(zip(acts, clouds[:-1], clouds[1:]))
     ]
     return RolloutResult(
         steps=steps,

@@ -113,16 +113,26 @@ def _floats(text: str, what: str) -> list:
     return values
 
 
+def goal_and_height_lists(goals: str | None, heights: str | None) -> tuple[list | None, list | None]:
+    """``--goals`` (cm) and ``--heights`` (cm) texts -> (goals [cm], heights [m]), None where not given."""
+    goals_cm = _floats(goals, "--goals") if goals is not None else None
+    heights_m = None
+    if heights is not None:
+        heights_cm = _floats(heights, "--heights")
+        if any(h < 1.0 for h in heights_cm):
+            raise ValueError(f"--heights {heights}: heights are in cm (5-8); these look like metres")
+        heights_m = [round(h / 100.0, 6) for h in heights_cm]
+    return goals_cm, heights_m
+
+
 def eval_overrides(args) -> list[str]:
     """The ``key=value`` overrides of an EvalConfig that the shortcut flags stand for."""
     out = []
-    if args.goals is not None:
-        out.append(f"goals_cm={_floats(args.goals, '--goals')}")
-    if args.heights is not None:
-        heights_cm = _floats(args.heights, "--heights")
-        if any(h < 1.0 for h in heights_cm):
-            raise ValueError(f"--heights {args.heights}: heights are in cm (5-8); these look like metres")
-        out.append(f"heights_m={[round(h / 100.0, 6) for h in heights_cm]}")
+    goals_cm, heights_m = goal_and_height_lists(args.goals, args.heights)
+    if goals_cm is not None:
+        out.append(f"goals_cm={goals_cm}")
+    if heights_m is not None:
+        out.append(f"heights_m={heights_m}")
     for flag, key in (
         ("observation", "observation"),
         ("rig", "rig"),

@@ -76,7 +76,7 @@ class EvalConfig:
         self.goals_cm = tuple(float(g) for g in self.goals_cm)
         self.heights_m = tuple(float(h) for h in self.heights_m)
         check(len(self.goals_cm) > 0, "eval.goals_cm must name at least one goal diameter")
-        lo, hi = (100 * d for d in BOWL_DIAMETER_RANGE_M)
+        lo, hi = (round(100 * d, 6) for d in BOWL_DIAMETER_RANGE_M)  # 100 * 0.07 is 7.000000000000001
         check(
             all(lo <= g <= hi for g in self.goals_cm),
             f"eval.goals_cm must be diameters in cm within {lo:g}-{hi:g} (the demonstrator's range), "
@@ -88,7 +88,7 @@ class EvalConfig:
         )
         lo, hi = CYLINDER_HEIGHT_RANGE_M
         check(
-            len(self.heights_m) > 0 and all(lo <= h <= hi for h in self.heights_m),
+            len(self.heights_m) > 0 and all(lo - 1e-9 <= h <= hi + 1e-9 for h in self.heights_m),
             f"eval.heights_m must be cylinder heights in metres within {lo:g}-{hi:g}, got {self.heights_m}",
         )
         check(

@@ -10,7 +10,9 @@ the two-sided Wilcoxon signed-rank test (:mod:`pinchbot.eval.stats` says why tha
 The sampling-floor note of :mod:`pinchbot.metrics` is printed beside every table.
 
 Metrics (final state vs goal): ``cd`` CD [mm], ``emd`` EMD [mm], ``mse`` squared diameter error
-[cm^2] (the paper's "MSE"), ``diam_err`` absolute diameter error [mm], ``n_actions`` executed actions.
+[cm^2] (the paper's "MSE"), ``diam_err`` absolute diameter error [mm], ``n_actions`` executed actions,
+``wasted`` the share [%] of executed actions that changed the shape by less than the CD sampling floor
+(``pinchbot.control.rollout.wasted_share``; empty for episode files that predate the record).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pinchbot.control.rollout import wasted_share
 from pinchbot.eval.eval_dir import load_episodes
 from pinchbot.eval.stats import TEST_NAME, PairedTest, mean_std_n, paired_test
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
@@ -31,7 +34,14 @@ METRICS = {
     "mse": ("MSE [cm²]", lambda r: r["final"]["diameter_sq_err_cm2"], 2),
     "diam_err": ("Diam. err. [mm]", lambda r: r["final"]["diameter_abs_err_mm"], 1),
     "n_actions": ("# Actions", lambda r: r["n_actions"], 1),
+    "wasted": ("Wasted [%]", lambda r: _percent(wasted_share(r["steps"])), 0),
 }
+
+
+def _percent(share: float | None) -> float | None:
+    return None if share is None else 100.0 * share
+
+
 LOWER_IS_BETTER = {"cd", "emd", "mse", "diam_err"}
 
 
@@ -331,7 +341,7 @@ def eval_summary(eval_dir: str | Path) -> Table:
     goals = sorted({float(r["goal_cm"]) for r in recs})
     rows = [TableRow((f"{g:g} cm",), Path(eval_dir)) for g in goals]
     cells = {}
-    metrics = ["cd", "emd", "mse", "diam_err", "n_actions"]
+    metrics = ["cd", "emd", "mse", "diam_err", "n_actions", "wasted"]
     for i, g in enumerate(goals):
         sub = [r for r in recs if abs(float(r["goal_cm"]) - g) < 1e-6]
         for m in metrics:

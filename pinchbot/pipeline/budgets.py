@@ -24,6 +24,7 @@ class Budget:
     encoder_preset: encoder sizes (small | paper); pretrain_steps: reconstruction pre-training steps;
     pretrain_overrides: ((PretrainConfig field, value), ...) for the pre-training run.
     runs / goals_cm: evaluation episodes per goal and the goals (paper: 3 x 8, 10, 12 cm).
+    heights_m: initial cylinder heights of the evaluation [m]; run r starts from heights_m[r % len].
     max_actions: the loop's cap. workers: evaluation processes. device: training device.
     tsne_rotation_step_deg / tsne_max_points: augmentation step of the T-SNE clouds and a subsample cap.
     note: a caveat printed in the caption of every table of this budget.
@@ -39,6 +40,7 @@ class Budget:
     pretrain_overrides: tuple = ()
     runs: int = 2
     goals_cm: tuple = (8.0, 10.0, 12.0)
+    heights_m: tuple = (0.055, 0.065, 0.075)
     max_actions: int = 60
     workers: int = 2
     device: str = "cpu"

@@ -10,14 +10,21 @@ def register(sub) -> None:
         "demo",
         help="end-to-end demo: demonstrations, pre-training, policy, closed-loop evaluation, report",
         description="Collect demonstrations in the clay simulator, pre-train an encoder, train a cpu-small "
-        "goal-conditioned diffusion policy, evaluate it closed-loop on unseen 8/10/12 cm goals with "
-        "collision projection, and write a report. About 20 minutes on 2 cores (--quick: 3 minutes, "
+        "goal-conditioned diffusion policy, evaluate it closed-loop on unseen 7-12 cm goals (18 episodes) "
+        "with collision projection, and write a report. About 20 minutes on 2 cores (--quick: 3 minutes, "
         "a smoke run of every stage). Run it again to reuse what finished.",
     )
     p.add_argument("--out", default="demo_out", help="output folder (default ./demo_out)")
     p.add_argument("--quick", action="store_true", help="smoke run of every stage (about 3 minutes)")
     p.add_argument(
         "--workers", type=int, default=None, help="evaluation processes (default 2; 1 with --quick)"
+    )
+    p.add_argument(
+        "--update-readme",
+        metavar="README",
+        default=None,
+        help="afterwards, rewrite the result paragraph of README (the block between its demo-result "
+        "markers) from this demo's summary",
     )
     p.set_defaults(func=_demo)
 
@@ -43,6 +50,18 @@ def register(sub) -> None:
     )
     x.add_argument("--workers", type=int, default=None, help="evaluation workers (default: the budget's)")
     x.add_argument("--device", default=None, help="training device (default: the budget's)")
+    x.add_argument(
+        "--goals",
+        default=None,
+        help="evaluation goal diameters in cm, comma-separated, anywhere within 7-12 (default: the "
+        "budget's, 8,10,12; table3 uses the first, default 10)",
+    )
+    x.add_argument(
+        "--heights",
+        default=None,
+        help="initial cylinder heights in cm, comma-separated, within 5-8; run r uses the (r mod len)-th "
+        "(default 5.5,6.5,7.5)",
+    )
     x.set_defaults(func=_experiment)
 
 
@@ -52,6 +71,10 @@ def _demo(args) -> int:
     summary = run_demo(args.out, args.quick, args.workers)
     print(summary["table_markdown"])
     print(summary["verdict"])
+    if args.update_readme:
+        from pinchbot.pipeline.demo_report import update_readme
+
+        print(f"result paragraph written to {update_readme(args.update_readme, summary)}")
     print(f"report: {summary['report']}")
     for p in summary["figures"]:
         print(f"figure: {p}")
@@ -59,9 +82,19 @@ def _demo(args) -> int:
 
 
 def _experiment(args) -> int:
+    from pinchbot.eval.cli import goal_and_height_lists
     from pinchbot.pipeline.experiments import run_experiment
 
-    paths = run_experiment(args.name, args.out, budget=args.budget, workers=args.workers, device=args.device)
+    goals_cm, heights_m = goal_and_height_lists(args.goals, args.heights)
+    paths = run_experiment(
+        args.name,
+        args.out,
+        budget=args.budget,
+        workers=args.workers,
+        device=args.device,
+        goals_cm=goals_cm,
+        heights_m=heights_m,
+    )
     for p in paths:
         print(p)
     return 0

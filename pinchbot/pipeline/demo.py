@@ -5,10 +5,13 @@ Stages (each cached in ``--out``, so an interrupted demo resumes where it stoppe
 1. collect 20 demonstrations with the scripted demonstrator (heights 5-8 cm, diameters 7-12 cm);
 2. pre-train a small DP3 PointNet encoder on reconstruction (built-in offline corpus);
 3. train a ``cpu-small`` goal-conditioned diffusion policy (binary termination, polar action
-   frame) from it, with rotation augmentation;
-4. evaluate it closed-loop with collision projection on unseen 8, 10 and 12 cm goals, three
-   episodes each (goals: demonstrator runs with held-out seeds), and the demonstrator itself on
-   the same goals;
+   frame) from it, with rotation augmentation; it stops on the plateau rule
+   (``policy.termination=plateau``: gamma +1 once the observed CD to the goal stopped improving;
+   docs/termination.md says why the chunk's own gamma is not used);
+4. evaluate it closed-loop with collision projection on unseen goals of 7, 8, 9, 10, 11 and 12 cm
+   (9 and 11 lie between the paper's diameters), three episodes each from 5.5, 6.5 and 7.5 cm
+   cylinders (goals: demonstrator runs with held-out seeds), and the demonstrator itself on the
+   same goals;
 5. print the result table and write ``report.md`` with figures.
 
 It reuses the experiment machinery of ``pinchbot.pipeline.experiments``: the same cache layout, so
@@ -25,15 +28,25 @@ from pinchbot.pipeline.budgets import BUDGETS, Variant
 from pinchbot.pipeline.demo_report import write_report
 from pinchbot.pipeline.experiments import Experiment
 
-DEMO_GOALS_CM = (8.0, 10.0, 12.0)
+DEMO_GOALS_CM = (7.0, 8.0, 9.0, 10.0, 11.0, 12.0)
+# The demo's one change to the cpu budget's training recipe: the plateau termination (inference only).
+DEMO_TRAIN_OVERRIDES = ("policy.termination=plateau",)
 
 
 def demo_budget(quick: bool):
     """The demo's sizes; ``--quick`` is the experiments' ``tiny`` smoke budget."""
     if quick:
-        return replace(BUDGETS["tiny"], name="demo-quick")
+        tiny = BUDGETS["tiny"]
+        return replace(tiny, name="demo-quick", train_overrides=tiny.train_overrides + DEMO_TRAIN_OVERRIDES)
     # The cpu budget's recipe, 3 episodes per goal (heights 5.5, 6.5, 7.5 cm).
-    return replace(BUDGETS["cpu"], name="demo", runs=3, goals_cm=DEMO_GOALS_CM)
+    cpu = BUDGETS["cpu"]
+    return replace(
+        cpu,
+        name="demo",
+        runs=3,
+        goals_cm=DEMO_GOALS_CM,
+        train_overrides=cpu.train_overrides + DEMO_TRAIN_OVERRIDES,
+    )
 
 
 class _Clock:
@@ -63,7 +76,7 @@ def run_demo(out: str | Path, quick: bool = False, workers: int | None = None) -
     plan = (
         {"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10}
         if quick
-        else {"demonstrations": 60, "pre-training": 120, "training": 480, "evaluation": 300, "report": 30}
+        else {"demonstrations": 60, "pre-training": 120, "training": 540, "evaluation": 420, "report": 40}
     )
     clock = _Clock(plan)
 

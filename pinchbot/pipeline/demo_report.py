@@ -3,7 +3,10 @@
 Every number is read from the episode records (JSON) of the two evaluation folders. The headline
 check: on average over the goals the policy's final Chamfer distance to the goal closes at least half
 of the gap the demonstrator closes between the initial cylinder and the goal, and the policy stops
-by itself (gamma) in most episodes.
+by itself (gamma) in most episodes. ``targets`` adds the finishing targets (docs/termination.md):
+self-stops in >= 95 % of the episodes and none at the cap, <= 1.25x the demonstrator's pinches and
+<= 1.1x its mean final CD on the same goals. The README's result paragraph is written from this
+summary (:func:`readme_paragraph`, ``pinchbot demo --update-readme``), never typed by hand.
 """
 
 from __future__ import annotations
@@ -12,15 +15,29 @@ from pathlib import Path
 
 import numpy as np
 
+from pinchbot.control.rollout import wasted_share
 from pinchbot.eval.eval_dir import clouds_path, load_episodes
 from pinchbot.eval.plots import plot_filmstrip, plot_metric_curves
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.sim.render import render_comparison
 from pinchbot.utils.io import atomic_write_json, atomic_write_text
 
+PAPER_GOALS_CM = (8.0, 10.0, 12.0)
+
 
 def _mean(recs: list[dict], key) -> float:
     return float(np.mean([key(r) for r in recs])) if recs else float("nan")
+
+
+def _nanmean(values) -> float:
+    v = [x for x in values if x is not None and np.isfinite(x)]
+    return float(np.mean(v)) if v else float("nan")
+
+
+def _wasted_pct(recs: list[dict]) -> float:
+    """Mean over episodes of the share [%] of pinches below the sampling floor (nan if not recorded)."""
+    shares = [wasted_share(r["steps"]) for r in recs]
+    return _nanmean([100.0 * x for x in shares if x is not None])
 
 
 def summarise(policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
@@ -39,7 +56,10 @@ def summarise(policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
                 "policy_diam_err_mm": _mean(pol, lambda r: r["final"]["diameter_abs_err_mm"]),
                 "policy_actions": _mean(pol, lambda r: r["n_actions"]),
                 "policy_stopped": sum(r["stop_reason"] == "gamma" for r in pol),
+                "policy_at_cap": sum(r["stop_reason"] == "cap" for r in pol),
                 "policy_episodes": len(pol),
+                "policy_wasted_pct": _wasted_pct(pol),
+                "demo_wasted_pct": _wasted_pct(dem),
                 "demo_cd_mm": _mean(dem, lambda r: r["final"]["cd_mm"]),
                 "demo_emd_mm": _mean(dem, lambda r: r["final"]["emd_mm"]),
                 "demo_diam_err_mm": _mean(dem, lambda r: r["final"]["diameter_abs_err_mm"]),
@@ -56,6 +76,20 @@ def summarise(policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
     closed = float((init - pol_cd) / gap) if gap > 0 else float("nan")
     stopped = sum(r["policy_stopped"] for r in rows)
     episodes = sum(r["policy_episodes"] for r in rows)
+    at_cap = sum(r["policy_at_cap"] for r in rows)
+    pol_n = float(np.mean([r["policy_actions"] for r in rows]))
+    dem_n = float(np.mean([r["demo_actions"] for r in rows]))
+    paper = [r for r in rows if r["goal_cm"] in PAPER_GOALS_CM]
+    paper_cd = float(np.mean([r["policy_cd_mm"] for r in paper])) if paper else float("nan")
+    targets = {
+        "self_stop_share": stopped / episodes,
+        "self_stop_ok": stopped >= 0.95 * episodes and at_cap == 0,
+        "actions_ratio": pol_n / dem_n,
+        "actions_ok": pol_n <= 1.25 * dem_n,
+        "cd_ratio": float(pol_cd / dem_cd),
+        "cd_ok": bool(pol_cd <= 1.1 * dem_cd),
+        "paper_goals_cd_mm": paper_cd,
+    }
     return {
         "rows": rows,
         "mean_initial_cd_mm": float(init),
@@ -63,7 +97,13 @@ def summarise(policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
         "mean_demo_cd_mm": float(dem_cd),
         "fraction_of_demonstrator_improvement": closed,
         "stopped_by_gamma": stopped,
+        "at_cap": at_cap,
         "episodes": episodes,
+        "mean_policy_actions": pol_n,
+        "mean_demo_actions": dem_n,
+        "mean_policy_wasted_pct": _nanmean([r["policy_wasted_pct"] for r in rows]),
+        "mean_demo_wasted_pct": _nanmean([r["demo_wasted_pct"] for r in rows]),
+        "targets": targets,
         "passes": bool(closed >= 0.5 and stopped > episodes / 2),
     }
 
@@ -77,10 +117,12 @@ COLUMNS = (
     ("policy diam. err", "policy_diam_err_mm", "{:.1f}"),
     ("policy # actions", "policy_actions", "{:.1f}"),
     ("stopped (gamma)", "policy_stopped", "{}"),
+    ("policy wasted [%]", "policy_wasted_pct", "{:.0f}"),
     ("demonstrator CD", "demo_cd_mm", "{:.1f}"),
     ("demonstrator EMD", "demo_emd_mm", "{:.1f}"),
     ("demonstrator diam. err", "demo_diam_err_mm", "{:.1f}"),
     ("demonstrator # actions", "demo_actions", "{:.1f}"),
+    ("demonstrator wasted [%]", "demo_wasted_pct", "{:.0f}"),
 )
 
 
@@ -90,18 +132,52 @@ def table_markdown(s: dict) -> str:
         cells = [fmt.format(r[key]) for _, key, fmt in COLUMNS]
         cells[6] = f"{r['policy_stopped']}/{r['policy_episodes']}"
         lines.append("| " + " | ".join(cells) + " |")
-    note = "All distances in mm (CD and EMD to the goal cloud; diam. err = |final - goal| bowl diameter)."
+    note = (
+        "All distances in mm (CD and EMD to the goal cloud; diam. err = |final - goal| bowl diameter); "
+        "wasted = share of pinches that changed the shape by less than the CD sampling floor."
+    )
     return "\n".join(lines + ["", f"{note} {SAMPLING_FLOOR_NOTE}"])
 
 
 def verdict(s: dict) -> str:
+    t = s["targets"]
     return (
         f"mean CD to goal: cylinder {s['mean_initial_cd_mm']:.1f} mm -> "
         f"policy {s['mean_policy_cd_mm']:.1f} mm "
-        f"(demonstrator {s['mean_demo_cd_mm']:.1f} mm): the policy closes "
+        f"(demonstrator {s['mean_demo_cd_mm']:.1f} mm, ratio {t['cd_ratio']:.2f}): the policy closes "
         f"{100 * s['fraction_of_demonstrator_improvement']:.0f}% of the demonstrator's improvement; "
-        f"it stopped by itself in {s['stopped_by_gamma']}/{s['episodes']} episodes"
+        f"it stopped by itself in {s['stopped_by_gamma']}/{s['episodes']} episodes "
+        f"({s['at_cap']} at the cap), with {s['mean_policy_actions']:.1f} pinches per episode "
+        f"(demonstrator {s['mean_demo_actions']:.1f}, ratio {t['actions_ratio']:.2f}); "
+        f"mean CD on the paper's 8/10/12 cm goals {t['paper_goals_cd_mm']:.1f} mm"
     )
+
+
+README_START = "<!-- demo-result:start (written by `pinchbot demo --update-readme`) -->"
+README_END = "<!-- demo-result:end -->"
+
+
+def readme_paragraph(s: dict) -> str:
+    """The README's result paragraph, from a demo summary (``summary.json``)."""
+    goals = ", ".join(f"{r['goal_cm']:g}" for r in s["rows"])
+    runs = sorted({r["policy_episodes"] for r in s["rows"]})
+    per_goal = "/".join(str(n) for n in runs)
+    return (
+        f"Result of `pinchbot demo` ({s['episodes']} episodes: goals of {goals} cm, {per_goal} per "
+        f"goal): {verdict(s)}. Per goal:\n\n{s['table_markdown']}\n"
+    )
+
+
+def update_readme(readme: Path, summary: dict) -> Path:
+    """Replace the block between ``README_START`` and ``README_END`` in ``readme`` (atomically)."""
+    readme = Path(readme)
+    text = readme.read_text()
+    if README_START not in text or README_END not in text:
+        raise ValueError(f"{readme}: no demo-result block ({README_START} ... {README_END}) to replace")
+    head, rest = text.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    atomic_write_text(readme, f"{head}{README_START}\n{readme_paragraph(summary)}{README_END}{tail}")
+    return readme
 
 
 def write_report(out: Path, policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
@@ -137,8 +213,9 @@ def write_report(out: Path, policy_eval: Path, demo_eval: Path, goals_cm) -> dic
         [
             "# PinchBot demo report",
             "",
-            "A cpu-small goal-conditioned diffusion policy (pre-trained DP3 PointNet encoder, binary "
-            "termination, 2-degree rotation augmentation) trained on simulated demonstrations, evaluated "
+            "A cpu-small goal-conditioned diffusion policy (pre-trained DP3 PointNet encoder, "
+            "2-degree rotation augmentation, stopping when the observed CD to the goal has stopped "
+            "improving) trained on simulated demonstrations, evaluated "
             "closed-loop with collision projection on goals it has not seen (demonstrator runs with "
             "held-out seeds), against the scripted demonstrator's own runs towards the same goals.",
             "",

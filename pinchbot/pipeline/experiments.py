@@ -119,6 +119,7 @@ class Experiment:
         cfg = EvalConfig(
             goals_cm=tuple(goals_cm or b.goals_cm),
             runs=b.runs,
+            heights_m=b.heights_m,
             workers=self.workers or b.workers,
             observation=b.observation,
             rollout=RolloutConfig(max_actions=b.max_actions, projection=ProjectionConfig(enabled=projection)),
@@ -136,7 +137,9 @@ class Experiment:
         showing how close a good closed-loop sculptor gets in this simulator."""
         b = self.budget
         eval_dir = self.out / "evals" / "demonstrator"
-        cfg = EvalConfig(goals_cm=tuple(goals_cm or b.goals_cm), runs=b.runs, workers=1)
+        cfg = EvalConfig(
+            goals_cm=tuple(goals_cm or b.goals_cm), runs=b.runs, heights_m=b.heights_m, workers=1
+        )
         evaluate("demonstrator", eval_dir, cfg, cache_dir=self.out / "goals")
         return TableRow(("Demonstrator", "(reference)"), eval_dir)
 
@@ -148,12 +151,27 @@ class Experiment:
 
 
 def run_experiment(
-    name: str, out: str | Path, budget: str = "small", workers: int | None = None, device: str | None = None
+    name: str,
+    out: str | Path,
+    budget: str = "small",
+    workers: int | None = None,
+    device: str | None = None,
+    goals_cm=None,
+    heights_m=None,
 ) -> list[Path]:
-    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths."""
+    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths.
+
+    goals_cm / heights_m: evaluation goals [cm] (7-12) and initial heights [m] (0.05-0.08) instead of
+    the budget's (table3 keeps its single 10 cm goal unless ``goals_cm`` is given).
+    """
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {sorted(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget] if device is None else replace(BUDGETS[budget], device=device)
+    if goals_cm is not None or heights_m is not None:
+        # EvalConfig checks the ranges (one sentence naming the bad value).
+        EvalConfig(goals_cm=goals_cm or b.goals_cm, heights_m=heights_m or b.heights_m)
+        b = replace(b, goals_cm=tuple(goals_cm or b.goals_cm), heights_m=tuple(heights_m or b.heights_m))
+    ablation_goals = tuple(goals_cm) if goals_cm else (10.0,)
     exp = Experiment(Path(out), b, workers=workers)
     t0 = time.time()
     tables = exp.out / "tables"
@@ -164,8 +182,8 @@ def run_experiment(
         table = actions_table(exp.table1_rows() + [exp.demonstrator_row()])
         paths = list(_with_budget(table, b).write(tables))
     elif name == "table3":
-        rows = exp.table3_rows() + [exp.demonstrator_row((10.0,))]
-        paths = list(_with_budget(ablation_table(rows, 10.0), b).write(tables))
+        rows = exp.rows(table3_spec(), ablation_goals) + [exp.demonstrator_row(ablation_goals)]
+        paths = list(_with_budget(ablation_table(rows, ablation_goals[0]), b).write(tables))
     elif name == "fig-shapes":
         paths = shapes_figures(exp)
     elif name == "fig-tsne":

@@ -18,6 +18,7 @@ from pinchbot.models.encoders import EncoderConfig
 from pinchbot.models.unet import UNET_PRESETS
 
 OBJECTIVES = ("diffusion", "regression")
+TERMINATIONS = ("chunk", "plateau")
 INFERENCE_SCHEDULERS = ("ddpm", "ddim")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 
@@ -49,6 +50,15 @@ class PolicyConfig:
     beta_schedule: DDPM noise schedule (paper "squaredcos_cap_v2").
     inference_scheduler: "ddpm" (the full chain) or "ddim" (deterministic, fewer steps).
     num_inference_steps: denoising steps at inference (<= num_train_timesteps; 100 for DDPM-100).
+    termination: where an action's gamma comes from. "chunk" (the paper's): the gamma column of the
+        predicted chunk. "plateau": gamma +1 on the action taken from a state whose Chamfer distance to
+        the goal (both observed clouds, ``pinchbot.metrics.chamfer_mm``) improved by less than
+        ``plateau_gain_mm`` over the last ``plateau_window`` actions, -1 otherwise; the chunk's gamma
+        is ignored. It changes inference only (the network and its training are the paper's), so a
+        run trained either way can be evaluated either way. docs/termination.md has the measurements.
+    plateau_window: actions over which the best CD so far must improve (>= 1).
+    plateau_gain_mm: the improvement [mm] below which the shape counts as no longer approaching the
+        goal (>= 0).
     """
 
     objective: str = "diffusion"
@@ -70,6 +80,9 @@ class PolicyConfig:
     beta_schedule: str = "squaredcos_cap_v2"
     inference_scheduler: str = "ddpm"
     num_inference_steps: int = 100
+    termination: str = "chunk"
+    plateau_window: int = 8
+    plateau_gain_mm: float = 0.5
 
     def __post_init__(self):
         check(
@@ -157,6 +170,19 @@ class PolicyConfig:
             _positive_int(self.num_inference_steps) and self.num_inference_steps <= self.num_train_timesteps,
             f"policy.num_inference_steps must be an integer in [1, policy.num_train_timesteps="
             f"{self.num_train_timesteps}], got {self.num_inference_steps!r}",
+        )
+
+        check(
+            self.termination in TERMINATIONS,
+            f"policy.termination must be one of {TERMINATIONS}, got {self.termination!r}",
+        )
+        check(
+            _positive_int(self.plateau_window),
+            f"policy.plateau_window must be a positive integer, got {self.plateau_window!r}",
+        )
+        check(
+            isinstance(self.plateau_gain_mm, (int, float)) and self.plateau_gain_mm >= 0,
+            f"policy.plateau_gain_mm must be a number >= 0, got {self.plateau_gain_mm!r}",
         )
 
     def check_against(self, data) -> None:

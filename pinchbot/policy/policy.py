@@ -13,6 +13,10 @@ indices; fewer points are an error. Sampling noise comes from a ``torch.Generato
 policy, so a policy rebuilt from the same run with the same seed predicts exactly the same chunks.
 Returned actions are physical ``[x, y, z, Rx, Ry, Rz, d, gamma]``; collision projection and the
 workspace clip are the caller's (``pinchbot.control``).
+
+Gamma: with ``policy.termination="chunk"`` (the paper's) each action keeps the gamma its chunk
+predicted; with ``"plateau"`` it is +1 when the observed Chamfer distance to the goal has stopped
+improving (:func:`plateau_reached`), else -1, decided on every call from that call's observation.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import numpy as np
 import torch
 
 from pinchbot.frames import ACTION_DIM, PHYSICAL_ACTION_DIM
+from pinchbot.metrics import chamfer_mm
 from pinchbot.policy.modeling import PolicyModel, make_inference_scheduler
 from pinchbot.utils.io import validate_cloud
 
@@ -48,6 +53,7 @@ class PinchBotPolicy:
         self.n_subgoals = model.n_subgoals
         self.scheduler = make_inference_scheduler(self.cfg) if self.cfg.objective == "diffusion" else None
         self._queue: deque = deque()
+        self._goal_cd_mm: list[float] = []  # CD of each observed state to the goal (plateau termination)
         self._point_choice: dict[int, np.ndarray] = {}
         self.generator = torch.Generator()
         self.seed = int(seed)
@@ -57,6 +63,7 @@ class PinchBotPolicy:
     def reset(self, seed: int | None = None) -> None:
         """Clear the action queue; with ``seed``, restart the sampling noise (None: keep the stream)."""
         self._queue.clear()
+        self._goal_cd_mm.clear()
         if seed is not None:
             self.seed = int(seed)
             self.generator.manual_seed(self.seed)
@@ -66,7 +73,14 @@ class PinchBotPolicy:
         if not self._queue:
             chunk = self.predict_chunk(observation)
             self._queue.extend(chunk[: self.n_action_steps])
-        return self._queue.popleft().copy()
+        action = self._queue.popleft().copy()
+        if self.cfg.termination == "plateau":
+            if "goal" not in observation:
+                raise ValueError("observation is missing 'goal', needed by policy.termination=plateau")
+            self._goal_cd_mm.append(chamfer_mm(observation["point_cloud"], observation["goal"]))
+            stop = plateau_reached(self._goal_cd_mm, self.cfg.plateau_window, self.cfg.plateau_gain_mm)
+            action[PHYSICAL_ACTION_DIM] = 1.0 if stop else -1.0
+        return action
 
     # ------------------------------------------------------------------ prediction
     def predict_chunk(self, observation: dict) -> np.ndarray:
@@ -154,3 +168,12 @@ class PinchBotPolicy:
                 np.stack([self._cloud(c, f"observation subgoals[{i}]") for i, c in enumerate(sub)])
             )
         return batch
+
+
+def plateau_reached(cd_mm, window: int, gain_mm: float) -> bool:
+    """Whether the best CD so far (``cd_mm``: one value per observed state, in order) improved by less
+    than ``gain_mm`` over the last ``window`` actions. False until ``window`` actions have been taken."""
+    if len(cd_mm) <= window:
+        return False
+    best = np.minimum.accumulate(np.asarray(cd_mm, dtype=np.float64))
+    return bool(best[-1 - window] - best[-1] < gain_mm)
