@@ -85,7 +85,8 @@ def wrap_rz_deg(rz_deg):
 
 
 # How a policy network sees an action (``policy.action_frame``); inputs and outputs stay physical.
-ACTION_FRAMES = ("world", "radial", "polar")
+ACTION_FRAMES = ("world", "radial", "polar", "polar-step")
+POLAR_FRAMES = ("polar", "polar-step")
 
 
 def polar_angle_deg(x_m, y_m):
@@ -106,13 +107,16 @@ def to_action_frame(a, frame: str):
       radius of a pinch on the wall is rotation-invariant too, and an error in phi still lands on the
       wall (in Cartesian x, y, a small network's error on a multimodal ring of pinches lands inside
       the bowl).
+    * "polar-step": one action is seen as in "polar"; in a chunk of actions the network sees phi as
+      the step from the previous action's (:func:`phi_steps`), so a chunk that goes round the bowl
+      has no jump where phi wraps at +-180 deg (the normaliser applies it to chunks).
     """
     xp, out = _frame_copy(a, frame)
     if frame == "world":
         return out
     phi = polar_angle_deg(a[..., 0], a[..., 1])
     out[..., 5] = xp.remainder(a[..., 5] - phi - 90.0 + 180.0, 360.0) - 180.0
-    if frame == "polar":
+    if frame in POLAR_FRAMES:
         out[..., 0] = xp.hypot(a[..., 0] - STAGE_CENTER_XY_M[0], a[..., 1] - STAGE_CENTER_XY_M[1])
         out[..., 1] = phi
     return out
@@ -126,7 +130,7 @@ def from_action_frame(a, frame: str):
     xp, out = _frame_copy(a, frame)
     if frame == "world":
         return out
-    if frame == "polar":
+    if frame in POLAR_FRAMES:
         phi = a[..., 1]
         r = xp.clip(a[..., 0], 0.0, None) if xp is np else a[..., 0].clamp(min=0.0)
         out[..., 0] = STAGE_CENTER_XY_M[0] + r * xp.cos(xp.deg2rad(phi))
@@ -135,6 +139,21 @@ def from_action_frame(a, frame: str):
         phi = polar_angle_deg(a[..., 0], a[..., 1])
     out[..., 5] = wrap_rz_deg(phi + 90.0 + a[..., 5])
     return out
+
+
+def phi_steps(phi_deg, prev_phi_deg):
+    """Polar angles along a chunk (..., H) [deg] -> the step of each from the one before, the first
+    from ``prev_phi_deg`` (...,), each wrapped into [-180, 180). numpy or torch."""
+    xp = array_module(phi_deg)
+    before = xp.concatenate if xp is np else xp.cat
+    previous = before([prev_phi_deg[..., None], phi_deg[..., :-1]], -1)
+    return xp.remainder(phi_deg - previous + 180.0, 360.0) - 180.0
+
+
+def phi_from_steps(steps_deg, prev_phi_deg):
+    """Inverse of :func:`phi_steps`: the polar angles (..., H) [deg], unwrapped (any real value)."""
+    xp = array_module(steps_deg)
+    return prev_phi_deg[..., None] + xp.cumsum(steps_deg, -1)
 
 
 def _frame_copy(a, frame: str):

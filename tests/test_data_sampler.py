@@ -254,3 +254,45 @@ def test_radial_and_polar_action_frames_are_rotation_invariant_and_round_trip(ep
         assert other.action_frame == frame and np.array_equal(other.action_min, norm.action_min)
     with pytest.raises(ValueError, match="action frame"):
         Normalizer(np.zeros(7), np.ones(7), action_frame="cylindrical")
+
+
+def _ring_actions(n=8, step_deg=60.0, start_deg=100.0, radius_m=0.04):
+    """Pinches going round the stage axis by ``step_deg`` each (crossing phi = +-180 deg), Rz radial."""
+    phi = start_deg + step_deg * np.arange(n)
+    x = STAGE_CENTER_XY_M[0] + radius_m * np.cos(np.deg2rad(phi))
+    y = STAGE_CENTER_XY_M[1] + radius_m * np.sin(np.deg2rad(phi))
+    rz = (phi + 90.0 + 180.0) % 360.0 - 180.0
+    rz = np.where(rz < RZ_WINDOW_DEG[0], rz + 360.0, rz)
+    z = np.full(n, 0.115)
+    return np.stack([x, y, z, np.zeros(n), np.zeros(n), rz, np.full(n, 0.012)], axis=1)
+
+
+def test_polar_step_chunks_have_no_jump_at_the_phi_seam_and_round_trip(episodes):
+    acts = _ring_actions()
+    polar = Normalizer.fit(episodes, rotation_step_deg=2.0, action_frame="polar")
+    step = Normalizer.fit(episodes, rotation_step_deg=2.0, action_frame="polar-step")
+    prev, chunk = acts[0], acts[1:]
+    # In "polar" the chunk's phi column jumps where phi wraps; in "polar-step" it is the constant step.
+    assert np.abs(np.diff(polar.normalize_chunk(chunk, prev)[:, 1])).max() > 1.5
+    z = step.normalize_chunk(chunk, prev)
+    np.testing.assert_allclose(z[:, 1], z[0, 1], atol=1e-9)
+    np.testing.assert_allclose(step.unnormalize_chunk(z, prev), chunk, atol=1e-9)
+    np.testing.assert_allclose(
+        polar.unnormalize_chunk(polar.normalize_chunk(chunk, prev), prev), chunk, atol=1e-9
+    )
+    # Other frames: a chunk is normalised action by action, as before.
+    np.testing.assert_array_equal(polar.normalize_chunk(chunk, prev), polar.normalize_action(chunk))
+
+
+def test_polar_step_samples_decode_to_the_rotated_demonstration(episodes):
+    norm = Normalizer.fit(episodes, rotation_step_deg=2.0, action_frame="polar-step")
+    s = sampler(episodes, norm, rotation_step_deg=2.0)
+    idx = torch.arange(len(s))
+    angles = (idx * 37 % 180).float() * 2.0
+    b = s.get_batch(idx, angles)
+    for i in idx.tolist()[::5]:
+        e, t = s.episode_and_step(i)
+        rot = rotate_episode(episodes[e], float(angles[i]))
+        prev = norm.unnormalize_prev_action(b["prev_action"][i].numpy())[:7]
+        chunk = norm.unnormalize_chunk(b["action"][i].numpy(), prev)[:, :7]
+        assert np.allclose(chunk, rot.actions[np.minimum(np.arange(t, t + 16), rot.length - 1)], atol=1e-4)

@@ -62,3 +62,35 @@ def test_every_variant_is_a_valid_training_config(budget):
 def test_each_variant_has_its_own_run_directory():
     names = {v.name for _, v, _ in table1_spec() + table3_spec()}
     assert len(names) == 2 * (len(TABLE1_VARIANTS) + 2)  # + no pre-training, regression per encoder
+
+
+def test_experiment_goals_and_heights_anywhere_in_the_task_range_are_accepted_and_others_refused(tmp_path):
+    from pinchbot.eval.cli import goal_and_height_lists
+    from pinchbot.eval.runner import EvalConfig
+    from pinchbot.pipeline.experiments import run_experiment
+
+    goals, heights = goal_and_height_lists("7,9.5,12", "5,6.25,8")
+    assert goals == [7.0, 9.5, 12.0] and heights == [0.05, 0.0625, 0.08]
+    EvalConfig(goals_cm=goals, heights_m=heights)  # the range's own edges are in the range
+    with pytest.raises(ValueError, match="goals_cm"):
+        run_experiment("table1", tmp_path / "x", budget="tiny", goals_cm=[13.0])
+    with pytest.raises(ValueError, match="heights_m"):
+        run_experiment("table1", tmp_path / "x", budget="tiny", heights_m=[0.09])
+    with pytest.raises(ValueError, match="look like metres"):
+        goal_and_height_lists(None, "0.06")
+    assert not (tmp_path / "x" / "data").exists()  # refused before any work
+
+
+def test_the_demo_evaluates_off_grid_goals_and_stops_on_the_plateau_rule_only_in_inference():
+    from pinchbot.config import load_config
+    from pinchbot.pipeline.demo import demo_budget
+    from pinchbot.policy.train import TrainConfig
+
+    b = demo_budget(quick=False)
+    assert {7.0, 8.0, 10.0, 12.0} <= set(b.goals_cm) and len(b.goals_cm) * b.runs >= 18
+    assert set(b.goals_cm) - {8.0, 10.0, 12.0} - {7.0}  # goals between the paper's diameters
+    cfg = load_config(TrainConfig, b.train_preset, list(b.train_overrides))
+    assert cfg.policy.termination == "plateau"
+    # The paper's recipe (every table's budget) keeps the chunk's own gamma.
+    paper = load_config(TrainConfig, BUDGETS["cpu"].train_preset, list(BUDGETS["cpu"].train_overrides))
+    assert paper.policy.termination == "chunk"

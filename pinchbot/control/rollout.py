@@ -84,7 +84,7 @@ class StepRecord:
 def wasted_share(steps) -> float | None:
     """Share of executed actions (step dicts or :class:`StepRecord`) whose ``shape_change_mm`` is
     below the CD sampling floor; None if the steps do not record it (older episode files)."""
-    changes = [s["shape_change_mm"] if isinstance(s, dict) else s.shape_change_mm for s in steps]
+    changes = [s.get("shape_change_mm") if isinstance(s, dict) else s.shape_change_mm for s in steps]
     if not changes or any(c is None for c in changes):
         return None
     return float(np.mean([c < SAMPLING_FLOOR_MM["cd"] for c in changes]))

@@ -33,6 +33,9 @@ from pinchbot.frames import (
     REFERENCE_CLOUD_CENTER_M,
     REFERENCE_CLOUD_SCALE,
     from_action_frame,
+    phi_from_steps,
+    phi_steps,
+    polar_angle_deg,
     to_action_frame,
 )
 
@@ -117,6 +120,30 @@ class Normalizer:
     def unnormalize_action(self, a):
         """(..., 7) or (..., 8) normalised -> physical (gamma unchanged). numpy or torch."""
         return self._affine(a, forward=False)
+
+    def normalize_chunk(self, chunk, prev):
+        """A chunk (..., H, 7|8) physical and the action before it, ``prev`` (..., 7|8) physical ->
+        the normalised chunk. As :meth:`normalize_action` but in the "polar-step" frame, where phi
+        is each action's step from the one before (``frames.phi_steps``), scaled by phi's range."""
+        if self.action_frame != "polar-step":
+            return self.normalize_action(chunk)
+        out = self._affine(chunk, forward=True)
+        off, half = self._stats_like(chunk, "action")
+        steps = phi_steps(
+            polar_angle_deg(chunk[..., 0], chunk[..., 1]), polar_angle_deg(prev[..., 0], prev[..., 1])
+        )
+        out[..., 1] = steps / half[1]
+        return out
+
+    def unnormalize_chunk(self, chunk, prev):
+        """Inverse of :meth:`normalize_chunk` (physical actions, Rz in the executable window)."""
+        if self.action_frame != "polar-step":
+            return self.unnormalize_action(chunk)
+        off, half = self._stats_like(chunk, "action")
+        phi = phi_from_steps(chunk[..., 1] * half[1], polar_angle_deg(prev[..., 0], prev[..., 1]))
+        absolute = chunk.clone() if type(chunk).__module__.startswith("torch") else np.array(chunk, copy=True)
+        absolute[..., 1] = (phi - off[1]) / half[1]  # as an absolute polar angle, normalised
+        return self.unnormalize_action(absolute)
 
     def normalize_prev_action(self, a):
         """The previous action (conditioning), with the range that also holds the home pose."""

@@ -222,7 +222,8 @@ class TrainingSampler:
         prev = torch.where((t > 0)[:, None], self.actions[a0 + torch.clamp(t - 1, min=0)], self._home)
         both = rotate_actions(torch.cat([chunk, prev[:, None]], dim=1), angles)
         gamma = self._gamma(a_idx, T)
-        action = torch.cat([self.normalizer.normalize_action(both[:, :-1]), gamma[..., None]], dim=-1)
+        chunk_norm = self.normalizer.normalize_chunk(both[:, :-1], both[:, -1])
+        action = torch.cat([chunk_norm, gamma[..., None]], dim=-1)
         prev = self.normalizer.normalize_prev_action(both[:, -1])
         prev_action = torch.cat([prev, torch.full((b, 1), -1.0, device=dev)], dim=-1)
 

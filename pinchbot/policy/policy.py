@@ -89,7 +89,8 @@ class PinchBotPolicy:
         with torch.no_grad():
             cond = self.model.condition(batch)
             chunk = self.model.sample(cond, self.scheduler, self.generator)[0]
-        return self.normalizer.unnormalize_action(chunk.double().cpu().numpy())
+        prev = np.asarray(observation["agent_pos"], dtype=np.float64).reshape(-1)[:PHYSICAL_ACTION_DIM]
+        return self.normalizer.unnormalize_chunk(chunk.double().cpu().numpy(), prev)
 
     def embed(self, clouds, batch_size: int = 64) -> np.ndarray:
         """Clouds (B, N, 3) [m] -> embeddings (B, embed_dim) float32 (encoder + head, e.g. for T-SNE)."""
