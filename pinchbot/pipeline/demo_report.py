@@ -129,7 +129,7 @@ COLUMNS = (
 def table_markdown(s: dict) -> str:
     lines = ["| " + " | ".join(c[0] for c in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     for r in s["rows"]:
-        cells = [fmt.format(r[key]) for _, key, fmt in COLUMNS]
+        cells = [fmt.format(r[key]) if np.isfinite(r[key]) else "—" for _, key, fmt in COLUMNS]
         cells[6] = f"{r['policy_stopped']}/{r['policy_episodes']}"
         lines.append("| " + " | ".join(cells) + " |")
     note = (
