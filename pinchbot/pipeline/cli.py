@@ -10,8 +10,8 @@ def register(sub) -> None:
         "demo",
         help="end-to-end demo: demonstrations, pre-training, policy, closed-loop evaluation, report",
         description="Collect demonstrations in the clay simulator, pre-train an encoder, train a cpu-small "
-        "goal-conditioned diffusion policy, evaluate it closed-loop on unseen 8/10/12 cm goals with "
-        "collision projection, and write a report. About 20 minutes on 2 cores (--quick: 3 minutes, "
+        "goal-conditioned diffusion policy, evaluate it closed-loop on unseen 7-12 cm goals (18 episodes) "
+        "with collision projection, and write a report. About 20 minutes on 2 cores (--quick: 3 minutes, "
         "a smoke run of every stage). Run it again to reuse what finished.",
     )
     p.add_argument("--out", default="demo_out", help="output folder (default ./demo_out)")
@@ -20,6 +20,13 @@ def register(sub) -> None:
         "--workers", type=int, default=None, help="evaluation processes (default 2; 1 with --quick)"
     )
     _observation_arg(p)
+    p.add_argument(
+        "--update-readme",
+        metavar="README",
+        default=None,
+        help="afterwards, rewrite the result paragraph of README (the block between its demo-result "
+        "markers) from this demo's summary",
+    )
     p.set_defaults(func=_demo)
 
     x = sub.add_parser(
@@ -51,6 +58,17 @@ def register(sub) -> None:
         help="scaling: comma-separated numbers of demonstrations (default 10,20,50); use --budget cpu",
     )
     _observation_arg(x)
+        "--goals",
+        default=None,
+        help="evaluation goal diameters in cm, comma-separated, anywhere within 7-12 (default: the "
+        "budget's, 8,10,12; table3 uses the first, default 10)",
+    )
+    x.add_argument(
+        "--heights",
+        default=None,
+        help="initial cylinder heights in cm, comma-separated, within 5-8; run r uses the (r mod len)-th "
+        "(default 5.5,6.5,7.5)",
+    )
     x.set_defaults(func=_experiment)
 
     c = sub.add_parser(
@@ -101,6 +119,10 @@ def _demo(args) -> int:
     summary = run_demo(args.out, args.quick, args.workers, observation=args.observation)
     print(summary["table_markdown"])
     print(summary["verdict"])
+    if args.update_readme:
+        from pinchbot.pipeline.demo_report import update_readme
+
+        print(f"result paragraph written to {update_readme(args.update_readme, summary)}")
     print(f"report: {summary['report']}")
     for p in summary["figures"]:
         print(f"figure: {p}")
@@ -108,8 +130,10 @@ def _demo(args) -> int:
 
 
 def _experiment(args) -> int:
+    from pinchbot.eval.cli import goal_and_height_lists
     from pinchbot.pipeline.experiments import run_experiment
 
+    goals_cm, heights_m = goal_and_height_lists(args.goals, args.heights)
     demos = None
     if args.demos:
         try:
@@ -139,6 +163,8 @@ def _experiment(args) -> int:
         workers=args.workers,
         device=args.device,
         observation=args.observation,
+        goals_cm=goals_cm,
+        heights_m=heights_m,
     )
     for p in paths:
         print(p)
