@@ -58,6 +58,7 @@ def register(sub) -> None:
         help="scaling: comma-separated numbers of demonstrations (default 10,20,50); use --budget cpu",
     )
     _observation_arg(x)
+    x.add_argument(
         "--goals",
         default=None,
         help="evaluation goal diameters in cm, comma-separated, anywhere within 7-12 (default: the "
