@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pinchbot.control.rollout import RolloutConfig, StepRecord, reset_policy, rollout
-from pinchbot.metrics import compare_clouds
+from pinchbot.control.rollout import RolloutConfig, StepRecord, reset_policy, rollout, wasted_share
+from pinchbot.metrics import chamfer_mm, compare_clouds
 from pinchbot.robot.env import RealPinchEnv
 from pinchbot.robot.interface import Robot, RobotError
 from pinchbot.robot.journal import StepJournal
@@ -217,6 +217,9 @@ def _record(journal, n_before, result, spec, cfg, policy_name, robot, dry_run) -
         stop_reason = "refused" if new and new[-1]["status"] == "refused" else result.stop_reason
     goal = np.asarray(spec.goal, dtype=np.float32)
     clouds = _clouds(journal, result)
+    for i, s in enumerate(steps):  # journaled steps (before a resume) get their shape change from the clouds
+        if s.get("shape_change_mm") is None and i + 1 < len(clouds):
+            s["shape_change_mm"] = chamfer_mm(clouds[i], clouds[i + 1])
     initial = (
         result.initial
         if result is not None and not prior
@@ -228,6 +231,7 @@ def _record(journal, n_before, result, spec, cfg, policy_name, robot, dry_run) -
         n_actions=len(steps),
         stop_reason=stop_reason,
         n_projected=int(sum(bool(s["projected"]) for s in steps)),
+        wasted_share=wasted_share(steps),
         initial=initial,
         final=final,
         steps=steps,
