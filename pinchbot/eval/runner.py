@@ -149,10 +149,13 @@ def _episode_job(job: tuple[GoalSpec, str]) -> dict:
     return run_episode(w["env"], w["source"], spec, w["cfg"], out_dir, w["cache_dir"])
 
 
-def run_episode(env, source, spec: GoalSpec, cfg: EvalConfig, out_dir, cache_dir) -> dict:
-    """One evaluation episode; writes its clouds then its record (atomically) and returns the record."""
+def run_episode(env, source, spec: GoalSpec, cfg: EvalConfig, out_dir, cache_dir, goal_ep=None) -> dict:
+    """One evaluation episode; writes its clouds then its record (atomically) and returns the record.
+
+    goal_ep: the goal demonstration (default: the demonstrator's run for ``spec``, cached in ``cache_dir``).
+    """
     t0 = time.perf_counter()
-    goal_ep = goal_episode(spec, cache_dir)
+    goal_ep = goal_episode(spec, cache_dir) if goal_ep is None else goal_ep
     goal = goal_ep.clouds[-1]
     result, env_seed, sub = source.episode(env, spec, goal_ep, cfg, cache_dir, cfg.device)
     record = {

@@ -13,8 +13,6 @@ Wilcoxon test of steered - base on final CD and whether the gap exceeds the samp
 
 from __future__ import annotations
 
-import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +21,7 @@ from pinchbot.control.rollout import RolloutConfig
 from pinchbot.data.episode import Episode
 from pinchbot.eval import eval_dir as ed
 from pinchbot.eval.goals import GoalSpec, goal_seed
-from pinchbot.eval.runner import EvalConfig, make_env
+from pinchbot.eval.runner import EvalConfig, make_env, run_episode
 from pinchbot.eval.sources import PolicySource
 from pinchbot.eval.stats import mean_std_n, paired_test
 from pinchbot.sim.demonstrator import demonstrate
@@ -82,22 +80,9 @@ def compare_steering(
             json_path = ed.episode_paths(folder, spec.name)[0]
             rec = ed.read_record(json_path)
             if rec is None:
-                t0 = time.perf_counter()
                 goal_ep = goal_episode_extrapolated(spec, out / "goals")
-                result, env_seed, _ = source.episode(env, spec, goal_ep, cfg, None, cfg.device)
-                rec = {
-                    "policy": source.name,
-                    "goal_cm": spec.diameter_cm,
-                    "run": spec.run,
-                    "height_m": spec.height_m,
-                    "goal_seed": spec.seed,
-                    "env_seed": env_seed,
-                    "projection": asdict(cfg.rollout.projection),
-                    **result.to_dict(),
-                    "wall_time_s": time.perf_counter() - t0,
-                }
                 folder.mkdir(parents=True, exist_ok=True)
-                rec = ed.write_episode(folder, spec.name, rec)
+                rec = run_episode(env, source, spec, cfg, folder, None, goal_ep=goal_ep)
                 progress(
                     f"{name} {spec.name}: final CD {rec['final']['cd_mm']:.2f} mm, "
                     f"{rec['n_actions']} actions, {rec['stop_reason']}"
