@@ -101,30 +101,45 @@ def test_collect_command_refuses_an_address_without_ray(tmp_path):
     assert bad.returncode == 2 and "--address is only for the Ray executor" in bad.stderr
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    """A local one-CPU Ray instance (starts in ~15 s on the shared 2-core machine)."""
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
-    # This test module is not importable in Ray's workers: ship its functions by value.
-    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    yield ray
-    ray.shutdown()
+def ray_executor_matches_local(tmp: str) -> None:
+    """The Ray half of the test below, run in its own process (``python tests/test_executor.py DIR``):
+    a local one-CPU Ray instance (starts in ~15 s on a shared 2-core machine). In its own process
+    because Ray inside a pytest-xdist worker has taken the worker down with it ("node down")."""
+    from pathlib import Path
 
-
-def test_ray_executor_matches_local_in_order_with_and_without_initializer(local_ray, tmp_path):
-    ex = RayExecutor()
-    assert list(ex.map(_slow_square, range(5))) == [x * x for x in range(5)]
-    tagged = list(ex.map(_tagged, range(4), initializer=_init, initargs=("ray",)))
-    assert [t[:2] for t in tagged] == [("ray", x) for x in range(4)]
-    assert sorted(ex.map_unordered(_slow_square, range(4))) == [(x, x * x) for x in range(4)]
-    with pytest.raises(ValueError, match="job 3 failed"):
-        list(ex.map(_fail_on_three, range(5)))
+    import ray
 
     from pinchbot.data.store import read_episodes
     from pinchbot.sim.collect import collect_demonstrations
 
-    kw = dict(n=1, seed=5, diameters_m=[0.09], heights_m=[0.06], progress=False)
-    local = collect_demonstrations(tmp_path / "local.zarr", **kw)
-    remote = collect_demonstrations(tmp_path / "ray.zarr", executor=ex, **kw)
-    assert _same_episodes(read_episodes(local), read_episodes(remote))
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    # This module is not importable in Ray's workers: ship its functions by value.
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        ex = RayExecutor()
+        assert list(ex.map(_slow_square, range(5))) == [x * x for x in range(5)]
+        tagged = list(ex.map(_tagged, range(4), initializer=_init, initargs=("ray",)))
+        assert [t[:2] for t in tagged] == [("ray", x) for x in range(4)]
+        assert sorted(ex.map_unordered(_slow_square, range(4))) == [(x, x * x) for x in range(4)]
+        with pytest.raises(ValueError, match="job 3 failed"):
+            list(ex.map(_fail_on_three, range(5)))
+        kw = dict(n=1, seed=5, diameters_m=[0.09], heights_m=[0.06], progress=False)
+        local = collect_demonstrations(Path(tmp) / "local.zarr", **kw)
+        remote = collect_demonstrations(Path(tmp) / "ray.zarr", executor=ex, **kw)
+        assert _same_episodes(read_episodes(local), read_episodes(remote))
+    finally:
+        ray.shutdown()
+
+
+def test_ray_executor_matches_local_in_order_with_and_without_initializer(tmp_path):
+    pytest.importorskip("ray")
+    proc = subprocess.run(
+        [sys.executable, __file__, str(tmp_path)], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "ray executor matches local" in proc.stdout
+
+
+if __name__ == "__main__":
+    ray_executor_matches_local(sys.argv[1])
+    print("ray executor matches local")
