@@ -102,11 +102,11 @@ class _Worker:
 
 
 class RayExecutor:
-    """Jobs as Ray tasks (or, with an initializer, on a pool of Ray actors that each ran it once).
+    """Jobs on a pool of Ray actors (one CPU each) that each ran the initializer, if any, once.
 
     address: the cluster to join (``"auto"``, ``"ray://head:10001"``); None starts a local instance
-    unless this process is already connected. workers: how many actors run jobs that need an
-    initializer (default: the cluster's CPUs). init_kwargs: passed to ``ray.init`` (e.g.
+    unless this process is already connected. workers: how many actors run the jobs (default: the
+    cluster's CPUs). init_kwargs: passed to ``ray.init`` (e.g.
     ``num_cpus=1``, ``runtime_env={...}`` to ship this package to a remote cluster). Ray starts (or
     is joined) at the first ``map``, not here.
     """
@@ -125,7 +125,7 @@ class RayExecutor:
 
     @property
     def workers(self) -> int:
-        """Actors for jobs with an initializer: as given, else the cluster's CPUs (connects)."""
+        """How many actors run jobs: as given, else the cluster's CPUs (connects)."""
         self._connect()
         return self._workers or max(int(self._ray.cluster_resources().get("CPU", 1)), 1)
 
@@ -133,52 +133,41 @@ class RayExecutor:
         if not self._ray.is_initialized():
             self._ray.init(address=self.address, **self.init_kwargs)
 
-    def _actors(self, n, initializer, initargs):
-        actor = self._ray.remote(num_cpus=1)(_Worker)
-        return [actor.remote(initializer, initargs) for _ in range(n)]
-
-    def map(self, fn, items, initializer=None, initargs=()):
-        ray = self._ray
+    def _actors(self, items, initializer, initargs) -> list:
+        """Actors for these items, each having run the initializer once."""
         self._connect()
-        items = list(items)
-        if initializer is None:
-            task = ray.remote(num_cpus=1)(_call)
-            refs = [task.remote(fn, item) for item in items]
-            try:
-                for ref in refs:
-                    yield ray.get(ref)
-            except BaseException:
-                for ref in refs:
-                    ray.cancel(ref)
-                raise
-            return
+        actor = self._ray.remote(num_cpus=1)(_Worker)
+        return [actor.remote(initializer, initargs) for _ in range(min(self.workers, max(len(items), 1)))]
+
+    # Jobs always run on actors, killed when the iteration ends (all done, a failed job, Ctrl-C, or
+    # the caller stopping early). Plain tasks stopped with ``ray.cancel`` race with their own
+    # completion inside Ray (a RAY_CHECK in TaskManager::CompletePendingTask that takes the driver
+    # down, ray-project/ray PR 54798); killing actors does not.
+    def map(self, fn, items, initializer=None, initargs=()):
         from ray.util import ActorPool
 
-        actors = self._actors(min(self.workers, max(len(items), 1)), initializer, initargs)
+        items = list(items)
+        actors = self._actors(items, initializer, initargs)
         try:
             yield from ActorPool(actors).map(lambda a, item: a.run.remote(fn, item), items)
         finally:
-            for a in actors:
-                ray.kill(a)
+            self._kill(actors)
 
     def map_unordered(self, fn, items, initializer=None, initargs=()):
-        ray = self._ray
-        self._connect()
-        items = list(items)
-        actors = self._actors(min(self.workers, max(len(items), 1)), initializer, initargs)
         from ray.util import ActorPool
 
+        items = list(items)
+        actors = self._actors(items, initializer, initargs)
         try:
-            pool = ActorPool(actors)
-            indexed = list(enumerate(items))
-            yield from pool.map_unordered(lambda a, job: _indexed(a, fn, job), indexed)
+            yield from ActorPool(actors).map_unordered(
+                lambda a, job: _indexed(a, fn, job), list(enumerate(items))
+            )
         finally:
-            for a in actors:
-                ray.kill(a)
+            self._kill(actors)
 
-
-def _call(fn, item):
-    return fn(item)
+    def _kill(self, actors) -> None:
+        for a in actors:
+            self._ray.kill(a)
 
 
 def _indexed(actor, fn, job):
