@@ -94,3 +94,25 @@ def test_the_demo_evaluates_off_grid_goals_and_stops_on_the_plateau_rule_only_in
     # The paper's recipe (every table's budget) keeps the chunk's own gamma.
     paper = load_config(TrainConfig, BUDGETS["cpu"].train_preset, list(BUDGETS["cpu"].train_overrides))
     assert paper.policy.termination == "chunk"
+
+
+def test_the_plan_lists_what_is_not_cached_yet_with_an_estimate_that_shrinks_as_items_finish(tmp_path):
+    from pinchbot.pipeline.experiments import Experiment
+
+    exp = Experiment(tmp_path, BUDGETS["tiny"], workers=1)
+    spec = table3_spec()
+    lines, before = exp.plan(spec, (10.0,))
+    assert lines[0] == "collect 4 demonstrations (~6 s)" and before > 0
+    assert (
+        sum(x.startswith("train ") for x in lines) == 6 and sum(x.startswith("evaluate ") for x in lines) == 9
+    )
+    variant = spec[0][1]  # PointBERT, pre-trained
+    exp.policy(variant)  # collects, pre-trains its encoder and trains it (tiny budget: seconds)
+    after_lines, after = exp.plan(spec, (10.0,))
+    gone = ("collect", f"train {variant.name}:", f"pre-train {variant.encoder}")
+    assert not any(x.startswith(gone) for x in after_lines)
+    assert len(after_lines) == len(lines) - 3 and after < before
+    # A budget whose speeds were not measured (a GPU's) lists the items without an estimate.
+    gpu = Experiment(tmp_path / "gpu", BUDGETS["paper"])
+    lines, seconds = gpu.plan(spec, (10.0,))
+    assert seconds is None and "train.epochs=" in lines[3] and "~" not in "".join(lines)

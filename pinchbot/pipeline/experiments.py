@@ -34,6 +34,8 @@ from pinchbot.config import load_config
 from pinchbot.control.projection import ProjectionConfig
 from pinchbot.control.rollout import RolloutConfig
 from pinchbot.data.store_writer import write_episodes
+from pinchbot.eval import eval_dir as ed
+from pinchbot.eval.goals import goal_specs
 from pinchbot.eval.runner import EvalConfig, evaluate
 from pinchbot.eval.tables import TableRow, ablation_table, actions_table, results_table
 from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M
@@ -47,6 +49,13 @@ from pinchbot.sim.camera_episodes import observe_store
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.sim.env import OBSERVATIONS
 from pinchbot.utils.io import atomic_write_json
+
+# Planning figures, measured on 2 idle cores (README, "Reproducing the paper's experiments"): the
+# cpu-small recipe's training speed at batch 16 [steps/s], one closed-loop action of an evaluation
+# episode [s, one worker, oracle observations] and one demonstration / demonstrator episode [s].
+CPU_TRAIN_STEPS_PER_S = {"pointnet": 11.5, "pointbert": 7.6}
+CPU_EVAL_S_PER_ACTION = {"oracle": 0.25, "cameras": 0.45}
+DEMONSTRATION_S = 1.5
 
 
 @dataclass
@@ -170,6 +179,64 @@ class Experiment:
         evaluate("demonstrator", eval_dir, cfg, cache_dir=self.shared / "goals")
         return TableRow(("Demonstrator", "(reference)"), eval_dir)
 
+    # ---------------------------------------------------------------- the plan
+    def plan(self, spec: list, goals_cm=None) -> tuple[list[str], float | None]:
+        """What evaluating these table rows (see :func:`table1_spec`) still has to do, one line per
+        item, and an upper-bound estimate of its wall time [s] (None where the budget is not the
+        cpu-small recipe on a CPU, whose speeds were measured: a GPU's are not)."""
+        b = self.budget
+        measured = b.device == "cpu" and b.train_preset == "cpu-small"
+        workers = self.workers or b.workers
+        goals = tuple(goals_cm or b.goals_cm)
+        lines, total = [], 0.0
+
+        def item(text: str, seconds: float) -> None:
+            nonlocal total
+            total += seconds
+            lines.append(f"{text} (~{_minutes(seconds)})" if measured else text)
+
+        if not (self.out / "data" / "demos.zarr").exists():
+            item(f"collect {b.n_demos} demonstrations", b.n_demos * DEMONSTRATION_S)
+        encoders = {v.encoder for _, v, _ in spec if v.pretrained}
+        for enc in sorted(encoders):
+            if not (self.shared / "pretrain" / enc / "metrics.json").exists():
+                item(
+                    f"pre-train {enc} ({b.pretrain_steps} steps)",
+                    b.pretrain_steps / CPU_TRAIN_STEPS_PER_S[enc],
+                )
+        for v in dict.fromkeys(v for _, v, _ in spec):
+            run = self.out / "runs" / v.name
+            info = read_run_info(run) if run.exists() else None
+            if info and info.get("finished"):
+                continue
+            tc = load_config(
+                TrainConfig, b.train_preset, list(b.train_overrides) + variant_overrides(v, b)
+            ).train
+            if tc.epochs is not None:
+                lines.append(f"train {v.name}: train.epochs={tc.epochs}")
+                continue
+            left = tc.steps - int(info.get("step", 0) if info else 0)
+            item(f"train {v.name}: {left} steps", left / CPU_TRAIN_STEPS_PER_S[v.encoder])
+        specs = goal_specs(goals, b.runs, b.heights_m)
+        rows = [(v.name + ("" if proj else "-noproj"), b.max_actions) for _, v, proj in spec]
+        for name, actions in rows + [("demonstrator", None)]:
+            done = self.out / "evals" / name
+            missing = [s for s in specs if ed.read_record(ed.episode_paths(done, s.name)[0]) is None]
+            if missing:
+                per = (
+                    DEMONSTRATION_S
+                    if actions is None
+                    else actions * CPU_EVAL_S_PER_ACTION[b.observation] / workers
+                )
+                cap = "" if actions is None else f", at most {actions} actions each"
+                item(f"evaluate {name}: {len(missing)} episodes{cap}", len(missing) * per)
+        return lines, (total if measured else None)
+
+    def say_plan(self, spec: list, goals_cm=None) -> None:
+        lines, seconds = self.plan(spec, goals_cm)
+        est = f", about {_minutes(seconds)} at most on 2 idle cores" if seconds is not None else ""
+        self.say(f"plan: {len(lines)} items{est}" + "".join(f"\n    {x}" for x in lines))
+
     def table1_rows(self) -> list[TableRow]:
         return self.rows(table1_spec())
 
@@ -206,6 +273,10 @@ def run_experiment(
     exp = Experiment(Path(out), b, workers=workers)
     t0 = time.time()
     tables = exp.out / "tables"
+    if name in ("table1", "table2", "fig-shapes"):
+        exp.say_plan(table1_spec())
+    elif name == "table3":
+        exp.say_plan(table3_spec(), ablation_goals)
     if name == "table1":
         rows = exp.table1_rows() + [exp.demonstrator_row()]
         paths = list(_with_budget(results_table(rows, b.goals_cm), b).write(tables))
@@ -228,6 +299,12 @@ def run_experiment(
             print(Path(p).read_text())
     _record(exp, name, time.time() - t0, paths)
     return paths
+
+
+def _minutes(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.0f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
 
 
 def _with_budget(table, budget: Budget):
