@@ -50,9 +50,11 @@ def reuse_demo(src: Path, oracle_dir: Path, cameras_dir: Path) -> None:
 
 
 def summarise(eval_dir: Path) -> dict:
+    from pinchbot.eval.eval_dir import final_metrics
+
     recs = [json.loads(p.read_text()) for p in sorted((eval_dir / "episodes").glob("*.json"))]
     cd = [r["final"]["cd_mm"] for r in recs]
-    true = [r.get("final_true", r["final"])["cd_mm"] for r in recs]
+    true = [final_metrics(r)["cd_mm"] for r in recs]
     stops = [r["stop_reason"] == "gamma" for r in recs]
     return {
         "episodes": len(recs),

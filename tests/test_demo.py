@@ -6,6 +6,8 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from pinchbot.pipeline.demo import run_demo
 
 
@@ -21,6 +23,12 @@ def test_quick_demo_runs_every_stage_and_a_rerun_reuses_what_was_finished(tmp_pa
     table = first["table_markdown"]
     assert table.count("\n") >= 2 and "policy CD" in table
     assert json.loads((out / "summary.json").read_text())["episodes"] == first["episodes"]
+    # The default demo sees the cameras; its final distances are those of the clay itself.
+    assert first["observation"] == "cameras" and (out / "observation.txt").read_text() == "cameras\n"
+    for row in first["rows"]:
+        recs = [json.loads(Path(f).read_text()) for f in row["policy_files"]]
+        assert all("final_true" in r for r in recs)
+        assert row["policy_cd_mm"] == np.mean([r["final_true"]["cd_mm"] for r in recs])
 
     # Interrupted during the evaluation: the evaluations and the report are gone, the rest was finished.
     kept = {d: _mtimes(out / d) for d in ("data", "pretrain", "runs", "goals")}

@@ -28,9 +28,14 @@ def test_env_observes_through_the_cameras_and_reports_both_distances():
     obs, info = env.reset(seed=3, options={"goal_cloud": goal})
     assert info["observation"] == "cameras" and obs["point_cloud"].shape == (2048, 3)
     assert surface_distance_m(env.world, obs["point_cloud"]).mean() < 0.002
+    true_before = env.world.sample_surface(2048, seed=0)
     action = np.array([0.655, -0.005, 0.105, 0.0, 0.0, 90.0, 0.012, -1.0])
     obs2, reward, _, _, info = env.step(action)
     assert info["observation"] == "cameras" and abs(info["cd_true_mm"] - info["cd_mm"]) < 2.0
+    # The pinch's shape change on the true surface (what an oracle observation would measure):
+    true_after = env.world.sample_surface(2048, seed=1)
+    assert info["shape_change_true_mm"] == pytest.approx(chamfer_mm(true_before, true_after))
+    assert info["cd_true_mm"] == pytest.approx(chamfer_mm(true_after, env._goal))
     assert reward == -info["cd_mm"]
     again = gym.make("PinchPot-v0", observation="cameras").unwrapped
     first, _ = again.reset(seed=3, options={"goal_cloud": goal})

@@ -93,6 +93,12 @@ def test_a_pinch_that_leaves_the_shape_as_it_was_counts_as_wasted():
     assert wasted_share(result.steps) == pytest.approx(np.mean([c < floor for c in changes]))
     assert result.to_dict()["wasted_share"] == wasted_share(result.steps)
     assert wasted_share([{"shape_change_mm": None}]) is None  # older records did not store it
+    # Behind simulated cameras the true surface's change decides (camera clouds are another measure).
+    steps = [
+        {"shape_change_mm": 1.0, "shape_change_true_mm": 9.0},
+        {"shape_change_mm": 9.0, "shape_change_true_mm": 1.0},
+    ]
+    assert wasted_share(steps) == 0.5 and wasted_share(steps[:1]) == 0.0
 
 
 def test_the_readme_result_paragraph_is_rewritten_from_a_demo_summary_between_its_markers(tmp_path):
@@ -118,6 +124,8 @@ def test_the_readme_result_paragraph_is_rewritten_from_a_demo_summary_between_it
     readme.write_text(f"intro\n{README_START}\nold numbers\n{README_END}\nrest\n")
     update_readme(readme, summary)
     text = readme.read_text()
+    assert "(oracle observations; 3 episodes" in text
+    assert "(camera observations; 3 episodes" in readme_paragraph({**summary, "observation": "cameras"})
     assert "old numbers" not in text and text.startswith("intro\n") and text.endswith(f"{README_END}\nrest\n")
     assert readme_paragraph(summary) in text and "7.4 mm" in text and "3/3 episodes" in text
     update_readme(readme, summary)

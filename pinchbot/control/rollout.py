@@ -65,7 +65,9 @@ class StepRecord:
     """One executed action. Actions are (8,) [m, deg, m, gamma]; metrics compare the cloud AFTER it
     with the goal; ``shape_change_mm`` is the CD between the clouds before and after it (a pinch that
     changes the shape by less than the sampling floor, ``pinchbot.metrics.SAMPLING_FLOOR_MM``, is
-    indistinguishable from no pinch: :func:`wasted_share`)."""
+    indistinguishable from no pinch: :func:`wasted_share`). ``shape_change_true_mm``: the same on
+    the true surface, where the world reports it (the simulator behind cameras:
+    ``info["shape_change_true_mm"]``), else None."""
 
     step: int
     raw_action: list
@@ -79,12 +81,16 @@ class StepRecord:
     execution_time_s: float
     torn: bool | None = None
     shape_change_mm: float | None = None
+    shape_change_true_mm: float | None = None
 
 
 def wasted_share(steps) -> float | None:
-    """Share of executed actions (step dicts or :class:`StepRecord`) whose ``shape_change_mm`` is
-    below the CD sampling floor; None if the steps do not record it (older episode files)."""
-    changes = [s.get("shape_change_mm") if isinstance(s, dict) else s.shape_change_mm for s in steps]
+    """Share of executed actions (step dicts or :class:`StepRecord`) whose shape change is below the
+    CD sampling floor: ``shape_change_true_mm`` where recorded (the true surface behind simulated
+    cameras), else ``shape_change_mm``; None if the steps record neither (older episode files)."""
+    steps = [s if isinstance(s, dict) else asdict(s) for s in steps]
+    true = [s.get("shape_change_true_mm") for s in steps]
+    changes = true if true and all(c is not None for c in true) else [s.get("shape_change_mm") for s in steps]
     if not changes or any(c is None for c in changes):
         return None
     return float(np.mean([c < SAMPLING_FLOOR_MM["cd"] for c in changes]))
@@ -232,6 +238,7 @@ def rollout(
                 execution_time_s=t2 - t1,
                 torn=_torn(info),
                 shape_change_mm=chamfer_mm(before, cloud),
+                shape_change_true_mm=_float_or_none(info.get("shape_change_true_mm")),
             )
         )
         if proj.action[7] > cfg.gamma_threshold:
@@ -298,6 +305,10 @@ def score_episode(
         goal=goal,
         clouds=clouds,
     )
+
+
+def _float_or_none(x) -> float | None:
+    return None if x is None else float(x)
 
 
 def _torn(info) -> bool | None:

@@ -62,6 +62,14 @@ def read_record(path: str | Path) -> dict | None:
     return rec if isinstance(rec, dict) and rec.get("complete") else None
 
 
+def final_metrics(record: dict) -> dict:
+    """An episode's final shape metrics against the goal (mm; ``pinchbot.metrics.compare_clouds``),
+    of the clay itself: ``final_true`` (an oracle sample of the final clay) when the policy saw
+    simulated cameras, else ``final``. Every table and report reads the final state through here,
+    so camera and oracle evaluations, and the demonstrator, are compared on the same footing."""
+    return record.get("final_true") or record["final"]
+
+
 def write_episode(eval_dir: str | Path, name: str, record: dict, clouds=None, goal=None) -> dict:
     """Write an episode: its clouds first (when given), then the record that marks it finished."""
     json_path, npz_path = episode_paths(eval_dir, name)

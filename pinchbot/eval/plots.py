@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pinchbot.eval.eval_dir import clouds_path, load_episodes
+from pinchbot.eval.eval_dir import clouds_path, final_metrics, load_episodes
 from pinchbot.metrics import bowl_axis_xy
 from pinchbot.utils.io import atomic_save_figure
 
@@ -72,8 +72,8 @@ def plot_metric_curves(variants: dict, out_png: str | Path, goal_cm: float | Non
         n = np.mean([r["n_actions"] for r in recs])
         ax_emd.errorbar(
             [n],
-            [np.mean([r["final"]["emd_mm"] for r in recs])],
-            yerr=[np.std([r["final"]["emd_mm"] for r in recs])],
+            [np.mean([final_metrics(r)["emd_mm"] for r in recs])],
+            yerr=[np.std([final_metrics(r)["emd_mm"] for r in recs])],
             fmt="o",
             color=line.get_color(),
         )
@@ -205,8 +205,8 @@ def _curves_per_goal(eval_dir: Path, goals: list, out_png: Path) -> Path:
         )
         ax_emd.errorbar(
             [np.mean([r["n_actions"] for r in recs])],
-            [np.mean([r["final"]["emd_mm"] for r in recs])],
-            yerr=[np.std([r["final"]["emd_mm"] for r in recs])],
+            [np.mean([final_metrics(r)["emd_mm"] for r in recs])],
+            yerr=[np.std([final_metrics(r)["emd_mm"] for r in recs])],
             fmt="o",
             color=line.get_color(),
             label=f"{g:g} cm goal (final)",

@@ -23,16 +23,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pinchbot.control.rollout import wasted_share
-from pinchbot.eval.eval_dir import load_episodes
+from pinchbot.eval.eval_dir import final_metrics, load_episodes
 from pinchbot.eval.stats import TEST_NAME, PairedTest, mean_std_n, paired_test
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.utils.io import atomic_write_text
 
 METRICS = {
-    "cd": ("CD [mm]", lambda r: r["final"]["cd_mm"], 1),
-    "emd": ("EMD [mm]", lambda r: r["final"]["emd_mm"], 1),
-    "mse": ("MSE [cm²]", lambda r: r["final"]["diameter_sq_err_cm2"], 2),
-    "diam_err": ("Diam. err. [mm]", lambda r: r["final"]["diameter_abs_err_mm"], 1),
+    "cd": ("CD [mm]", lambda r: final_metrics(r)["cd_mm"], 1),
+    "emd": ("EMD [mm]", lambda r: final_metrics(r)["emd_mm"], 1),
+    "mse": ("MSE [cm²]", lambda r: final_metrics(r)["diameter_sq_err_cm2"], 2),
+    "diam_err": ("Diam. err. [mm]", lambda r: final_metrics(r)["diameter_abs_err_mm"], 1),
     "n_actions": ("# Actions", lambda r: r["n_actions"], 1),
     "wasted": ("Wasted [%]", lambda r: _percent(wasted_share(r["steps"])), 0),
 }

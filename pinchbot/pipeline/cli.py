@@ -11,15 +11,17 @@ def register(sub) -> None:
         help="end-to-end demo: demonstrations, pre-training, policy, closed-loop evaluation, report",
         description="Collect demonstrations in the clay simulator, pre-train an encoder, train a cpu-small "
         "goal-conditioned diffusion policy, evaluate it closed-loop on unseen 7-12 cm goals (18 episodes) "
-        "with collision projection, and write a report. About 20 minutes on 2 cores (--quick: 3 minutes, "
-        "a smoke run of every stage). Run it again to reuse what finished.",
+        "with collision projection, and write a report. The policy sees the simulated five-camera "
+        "rig's fused clouds (--observation oracle: exact surface samples). About 15 minutes on 2 cores "
+        "(11 with oracle observations; --quick: 3 minutes, a smoke run of every stage). Run it again "
+        "to reuse what finished.",
     )
     p.add_argument("--out", default="demo_out", help="output folder (default ./demo_out)")
     p.add_argument("--quick", action="store_true", help="smoke run of every stage (about 3 minutes)")
     p.add_argument(
         "--workers", type=int, default=None, help="evaluation processes (default 2; 1 with --quick)"
     )
-    _observation_arg(p)
+    _observation_arg(p, default="cameras")  # = pipeline.demo.DEMO_OBSERVATION (no import at start-up)
     p.add_argument(
         "--update-readme",
         metavar="README",
@@ -103,14 +105,14 @@ def _steer_compare(args) -> int:
     return 0 if summary["rows"] else 2
 
 
-def _observation_arg(parser) -> None:
+def _observation_arg(parser, default: str = "oracle") -> None:
     parser.add_argument(
         "--observation",
-        default="oracle",
+        default=default,
         choices=("oracle", "cameras"),
-        help="what the policy is trained and evaluated on: oracle surface samples (default) or the "
-        "simulated five-camera rig's fused clouds (the demonstrations are observed through it; "
-        "slower, see docs/perception.md); one folder holds one mode",
+        help="what the policy is trained and evaluated on: oracle surface samples or the simulated "
+        "five-camera rig's fused clouds (the demonstrations are observed through it; slower, see "
+        f"docs/perception.md); default {default}; one folder holds one mode",
     )
 
 

@@ -2,7 +2,9 @@
 
 Stages (each cached in ``--out``, so an interrupted demo resumes where it stopped):
 
-1. collect 20 demonstrations with the scripted demonstrator (heights 5-8 cm, diameters 7-12 cm);
+1. collect 20 demonstrations with the scripted demonstrator (heights 5-8 cm, diameters 7-12 cm)
+   and, by default, observe every state through the simulated five-camera rig
+   (``--observation cameras``; ``oracle``: exact surface samples instead);
 2. pre-train a small DP3 PointNet encoder on reconstruction (built-in offline corpus);
 3. train a ``cpu-small`` goal-conditioned diffusion policy (binary termination, polar action
    frame) from it, with rotation augmentation; it stops on the plateau rule
@@ -29,6 +31,15 @@ from pinchbot.pipeline.demo_report import write_report
 from pinchbot.pipeline.experiments import Experiment
 
 DEMO_GOALS_CM = (7.0, 8.0, 9.0, 10.0, 11.0, 12.0)
+# Camera observations cost the demo about 4.5 minutes on 2 idle cores (15.5 vs 11 min, README),
+# under the 5 minutes that make them worth it: they are what a robot sees.
+DEMO_OBSERVATION = "cameras"
+# Stage durations [s] for the time-left estimate, measured on 2 idle cores (oracle observations;
+# with cameras the demonstrations are also observed through the rig and every episode step is).
+PLAN_S = {"demonstrations": 30, "pre-training": 25, "training": 540, "evaluation": 80, "report": 10}
+CAMERA_PLAN_S = {"demonstrations": 125, "evaluation": 150}
+QUICK_PLAN_S = {"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10}
+QUICK_CAMERA_PLAN_S = {"demonstrations": 40, "evaluation": 60}
 # The demo's one change to the cpu budget's training recipe: the plateau termination (inference only).
 DEMO_TRAIN_OVERRIDES = ("policy.termination=plateau",)
 
@@ -69,20 +80,19 @@ def _fmt(seconds: float) -> str:
 
 
 def run_demo(
-    out: str | Path, quick: bool = False, workers: int | None = None, observation: str = "oracle"
+    out: str | Path, quick: bool = False, workers: int | None = None, observation: str = DEMO_OBSERVATION
 ) -> dict:
     """Run (or resume) the demo in ``out``; returns the summary dict written to ``summary.json``.
 
-    observation: "oracle" (exact surface samples) or "cameras" (the demonstrations and the evaluated
-    policy see the simulated camera rig's fused clouds; see docs/perception.md)."""
+    observation: "cameras" (default: the demonstrations and the evaluated policy see the simulated
+    five-camera rig's fused clouds, what a robot sees; docs/perception.md) or "oracle" (exact surface
+    samples; about 4.5 minutes faster)."""
     budget = replace(demo_budget(quick), observation=observation)
     exp = Experiment(Path(out), budget, workers=workers)
     variant = Variant("pointnet")
-    plan = (
-        {"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10}
-        if quick
-        else {"demonstrations": 60, "pre-training": 120, "training": 540, "evaluation": 420, "report": 40}
-    )
+    plan = dict(QUICK_PLAN_S if quick else PLAN_S)
+    if observation == "cameras":
+        plan.update(QUICK_CAMERA_PLAN_S if quick else CAMERA_PLAN_S)
     clock = _Clock(plan)
 
     clock.start("demonstrations")
@@ -99,7 +109,7 @@ def run_demo(
     demo_eval = exp.demonstrator_row().eval_dir
     clock.stop("evaluation")
     clock.start("report")
-    summary = write_report(exp.out, policy_eval, demo_eval, budget.goals_cm)
+    summary = write_report(exp.out, policy_eval, demo_eval, budget.goals_cm, budget.observation)
     clock.stop("report")
     print(f"\nfinished in {_fmt(time.time() - clock.t0)}")
     return summary

@@ -7,6 +7,11 @@ by itself (gamma) in most episodes. ``targets`` adds the finishing targets (docs
 self-stops in >= 95 % of the episodes and none at the cap, <= 1.25x the demonstrator's pinches and
 <= 1.1x its mean final CD on the same goals. The README's result paragraph is written from this
 summary (:func:`readme_paragraph`, ``pinchbot demo --update-readme``), never typed by hand.
+
+Final distances are of the clay itself (``pinchbot.eval.eval_dir.final_metrics``: with camera
+observations an oracle sample of the final clay, not the camera cloud the policy saw), and the
+cylinder's distance is the demonstrator's oracle view of the same cylinders, so a camera demo and an
+oracle demo report comparable numbers.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from pinchbot.control.rollout import wasted_share
-from pinchbot.eval.eval_dir import clouds_path, load_episodes
+from pinchbot.eval.eval_dir import clouds_path, final_metrics, load_episodes
 from pinchbot.eval.plots import plot_filmstrip, plot_metric_curves
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.sim.render import render_comparison
@@ -40,8 +45,9 @@ def _wasted_pct(recs: list[dict]) -> float:
     return _nanmean([100.0 * x for x in shares if x is not None])
 
 
-def summarise(policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
-    """Per-goal and mean metrics of the policy, the demonstrator and the initial cylinder (mm)."""
+def summarise(policy_eval: Path, demo_eval: Path, goals_cm, observation: str = "oracle") -> dict:
+    """Per-goal and mean metrics of the policy, the demonstrator and the initial cylinder (mm).
+    observation: what the policy saw ("oracle" | "cameras"), said in the table's note."""
     rows = []
     for g in goals_cm:
         pol, dem = load_episodes(policy_eval, g), load_episodes(demo_eval, g)
@@ -50,19 +56,19 @@ def summarise(policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
         rows.append(
             {
                 "goal_cm": g,
-                "initial_cd_mm": _mean(pol, lambda r: r["initial"]["cd_mm"]),
-                "policy_cd_mm": _mean(pol, lambda r: r["final"]["cd_mm"]),
-                "policy_emd_mm": _mean(pol, lambda r: r["final"]["emd_mm"]),
-                "policy_diam_err_mm": _mean(pol, lambda r: r["final"]["diameter_abs_err_mm"]),
+                "initial_cd_mm": _mean(dem, lambda r: r["initial"]["cd_mm"]),
+                "policy_cd_mm": _mean(pol, lambda r: final_metrics(r)["cd_mm"]),
+                "policy_emd_mm": _mean(pol, lambda r: final_metrics(r)["emd_mm"]),
+                "policy_diam_err_mm": _mean(pol, lambda r: final_metrics(r)["diameter_abs_err_mm"]),
                 "policy_actions": _mean(pol, lambda r: r["n_actions"]),
                 "policy_stopped": sum(r["stop_reason"] == "gamma" for r in pol),
                 "policy_at_cap": sum(r["stop_reason"] == "cap" for r in pol),
                 "policy_episodes": len(pol),
                 "policy_wasted_pct": _wasted_pct(pol),
                 "demo_wasted_pct": _wasted_pct(dem),
-                "demo_cd_mm": _mean(dem, lambda r: r["final"]["cd_mm"]),
-                "demo_emd_mm": _mean(dem, lambda r: r["final"]["emd_mm"]),
-                "demo_diam_err_mm": _mean(dem, lambda r: r["final"]["diameter_abs_err_mm"]),
+                "demo_cd_mm": _mean(dem, lambda r: final_metrics(r)["cd_mm"]),
+                "demo_emd_mm": _mean(dem, lambda r: final_metrics(r)["emd_mm"]),
+                "demo_diam_err_mm": _mean(dem, lambda r: final_metrics(r)["diameter_abs_err_mm"]),
                 "demo_actions": _mean(dem, lambda r: r["n_actions"]),
                 "policy_files": [r["_file"] for r in pol],
                 "policy_clouds": [str(clouds_path(policy_eval, r)) for r in pol if r.get("clouds_file")],
@@ -91,6 +97,7 @@ def summarise(policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
         "paper_goals_cd_mm": paper_cd,
     }
     return {
+        "observation": observation,
         "rows": rows,
         "mean_initial_cd_mm": float(init),
         "mean_policy_cd_mm": float(pol_cd),
@@ -136,6 +143,11 @@ def table_markdown(s: dict) -> str:
         "All distances in mm (CD and EMD to the goal cloud; diam. err = |final - goal| bowl diameter); "
         "wasted = share of pinches that changed the shape by less than the CD sampling floor."
     )
+    if s.get("observation") == "cameras":
+        note += (
+            " The policy saw the simulated cameras' fused clouds; its final distances and wasted "
+            "pinches are measured on the clay itself (oracle samples), like the demonstrator's."
+        )
     return "\n".join(lines + ["", f"{note} {SAMPLING_FLOOR_NOTE}"])
 
 
@@ -162,9 +174,10 @@ def readme_paragraph(s: dict) -> str:
     goals = ", ".join(f"{r['goal_cm']:g}" for r in s["rows"])
     runs = sorted({r["policy_episodes"] for r in s["rows"]})
     per_goal = "/".join(str(n) for n in runs)
+    seen = {"cameras": "camera observations", "oracle": "oracle observations"}[s.get("observation", "oracle")]
     return (
-        f"Result of `pinchbot demo` ({s['episodes']} episodes: goals of {goals} cm, {per_goal} per "
-        f"goal): {verdict(s)}. Per goal:\n\n{s['table_markdown']}\n"
+        f"Result of `pinchbot demo` ({seen}; {s['episodes']} episodes: goals of {goals} cm, {per_goal} "
+        f"per goal): {verdict(s)}. Per goal:\n\n{s['table_markdown']}\n"
     )
 
 
@@ -180,11 +193,13 @@ def update_readme(readme: Path, summary: dict) -> Path:
     return readme
 
 
-def write_report(out: Path, policy_eval: Path, demo_eval: Path, goals_cm) -> dict:
+def write_report(
+    out: Path, policy_eval: Path, demo_eval: Path, goals_cm, observation: str = "oracle"
+) -> dict:
     """Write ``out/report.md`` (+ figures, ``summary.json``); returns the summary with paths."""
     out = Path(out)
     fig_dir = out / "figures"
-    s = summarise(Path(policy_eval), Path(demo_eval), goals_cm)
+    s = summarise(Path(policy_eval), Path(demo_eval), goals_cm, observation)
     curves = {"policy": Path(policy_eval), "demonstrator": Path(demo_eval)}
     figures, sections = [], []
     for r in s["rows"]:
@@ -215,7 +230,7 @@ def write_report(out: Path, policy_eval: Path, demo_eval: Path, goals_cm) -> dic
             "",
             "A cpu-small goal-conditioned diffusion policy (pre-trained DP3 PointNet encoder, "
             "2-degree rotation augmentation, stopping when the observed CD to the goal has stopped "
-            "improving) trained on simulated demonstrations, evaluated "
+            f"improving) trained on simulated demonstrations ({s['observation']} observations), evaluated "
             "closed-loop with collision projection on goals it has not seen (demonstrator runs with "
             "held-out seeds), against the scripted demonstrator's own runs towards the same goals.",
             "",

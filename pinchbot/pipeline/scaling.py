@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pinchbot.eval.eval_dir import load_episodes
+from pinchbot.eval.eval_dir import final_metrics, load_episodes
 from pinchbot.eval.stats import mean_std_n
 from pinchbot.pipeline.budgets import Budget, Variant
 from pinchbot.pipeline.experiments import Experiment
@@ -34,8 +34,8 @@ SCALING_GOALS_CM = (8.0, 9.0, 10.0, 11.0, 12.0)
 SCALING_RUNS = 3
 DEFAULT_DEMOS = (10, 20, 50)
 METRICS = (
-    ("final CD [mm]", lambda r: r["final"]["cd_mm"]),
-    ("diameter error [mm]", lambda r: r["final"]["diameter_abs_err_mm"]),
+    ("final CD [mm]", lambda r: final_metrics(r)["cd_mm"]),
+    ("diameter error [mm]", lambda r: final_metrics(r)["diameter_abs_err_mm"]),
     ("self-stop rate", lambda r: float(r["stop_reason"] == "gamma")),
     ("# actions", lambda r: float(r["n_actions"])),
 )

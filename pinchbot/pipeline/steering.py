@@ -20,15 +20,16 @@ import numpy as np
 from pinchbot.control.rollout import RolloutConfig
 from pinchbot.data.episode import Episode
 from pinchbot.eval import eval_dir as ed
+from pinchbot.eval.eval_dir import final_metrics
 from pinchbot.eval.goals import GoalSpec, goal_seed
 from pinchbot.eval.runner import EvalConfig, make_env, run_episode
 from pinchbot.eval.sources import PolicySource
 from pinchbot.eval.stats import mean_std_n, paired_test
+from pinchbot.metrics import SAMPLING_FLOOR_MM
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
-# docs/conventions.md [metrics]: two samplings of one bowl differ by about 4.2 mm CD.
-SAMPLING_FLOOR_CD_MM = 4.2
+SAMPLING_FLOOR_CD_MM = SAMPLING_FLOOR_MM["cd"]  # docs/conventions.md [metrics]
 HEIGHTS_M = (0.055, 0.065, 0.075)
 
 
@@ -109,9 +110,9 @@ def summarise(records: dict, names: list, goals_cm, runs: int) -> dict:
                 {
                     "goal_cm": d,
                     "policy": name,
-                    "goal_diameter_mm": ms(r["final"]["diameter_b_mm"] for r in recs),
-                    "final_cd_mm": ms(r["final"]["cd_mm"] for r in recs),
-                    "diameter_abs_err_mm": ms(r["final"]["diameter_abs_err_mm"] for r in recs),
+                    "goal_diameter_mm": ms(final_metrics(r)["diameter_b_mm"] for r in recs),
+                    "final_cd_mm": ms(final_metrics(r)["cd_mm"] for r in recs),
+                    "diameter_abs_err_mm": ms(final_metrics(r)["diameter_abs_err_mm"] for r in recs),
                     "n_actions": ms(r["n_actions"] for r in recs),
                     "self_stop_rate": float(np.mean([r["stop_reason"] == "gamma" for r in recs])),
                 }
@@ -121,8 +122,8 @@ def summarise(records: dict, names: list, goals_cm, runs: int) -> dict:
         base, other = names[0], names[1]
         for d in goals_cm:
             d = float(d)
-            a = {r: records[(other, d, r)]["final"]["cd_mm"] for r in range(runs)}
-            b = {r: records[(base, d, r)]["final"]["cd_mm"] for r in range(runs)}
+            a = {r: final_metrics(records[(other, d, r)])["cd_mm"] for r in range(runs)}
+            b = {r: final_metrics(records[(base, d, r)])["cd_mm"] for r in range(runs)}
             t = paired_test(a, b)
             tests.append(
                 {

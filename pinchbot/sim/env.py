@@ -16,7 +16,10 @@ Observation dict:
 * ``"cameras"``: what the five-camera rig sees (``pinchbot.sim.cameras.SimCameras`` renders the
   D415-like RGB-D frames of ``rig``, ``pinchbot.perception.pipeline.fuse`` fuses them), from the
   observation pose; ``info["cd_true_mm"]`` then also gives the Chamfer distance of the true surface
-  (an oracle sample) to the goal.
+  (an oracle sample, seed = the step number) to the goal, and ``info["shape_change_true_mm"]`` the
+  CD between the true surface's samples before and after the pinch (what the oracle's
+  ``shape_change_mm`` measures; between camera clouds it is another quantity: fused clouds are
+  voxel-thinned and sensor-noisy).
 
 The episode terminates when the executed action's gamma exceeds ``gamma_threshold`` (0.95) and
 is truncated after ``max_steps`` (100) actions. Reward: minus the Chamfer distance to the goal [mm].
@@ -144,6 +147,7 @@ class PinchPotEnv(gym.Env):
         self._steps = 0
         if self.cameras is not None:  # (oracle mode leaves the env's random stream as it was)
             self._obs_seed = int(self.np_random.integers(2**31))
+            self._true = self.world.sample_surface(self.n_points, seed=0)
         self._cloud = self._observe()
         return self._obs(), {
             "height_m": height,
@@ -168,9 +172,9 @@ class PinchPotEnv(gym.Env):
             n_actions=self._steps, cd_mm=cd, gamma_clipped=gamma != a[7], observation=self.observation
         )
         if self.cameras is not None:
-            info["cd_true_mm"] = chamfer_mm(
-                self.world.sample_surface(self.n_points, seed=self._steps), self._goal
-            )
+            before, self._true = self._true, self.world.sample_surface(self.n_points, seed=self._steps)
+            info["cd_true_mm"] = chamfer_mm(self._true, self._goal)
+            info["shape_change_true_mm"] = chamfer_mm(before, self._true)
         terminated = bool(a[7] > self.gamma_threshold)
         truncated = bool(not terminated and self._steps >= self.max_steps)
         return self._obs(), -cd, terminated, truncated, info
