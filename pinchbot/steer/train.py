@@ -372,6 +372,11 @@ def _steer(base_run: Path, out: Path, cfg: SteerConfig, progress) -> dict:
             return True
 
     model.checkpoint_hook = checkpoint
+    # SB3's own logger: nothing written (by default it makes a folder under /tmp per learn call);
+    # this run's episode log and checkpoints are its record.
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
     remaining = cfg.steps - int(model.num_timesteps)
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=EpisodeLog(), reset_num_timesteps=False)
