@@ -85,7 +85,7 @@ def test_no_module_imports_a_layer_above_its_own():
     upward = []
     for module, imports in IMPORTS.items():
         src = _part(module)
-        if src is None or _is_cli(module) or src not in ALLOWED:
+        if src is None or src not in ALLOWED:  # a folder's CLI module too: its commands are its layer's
             continue
         for target, _ in imports:
             dst = _part(target)

@@ -3,7 +3,6 @@ rig extrinsics) and ``view`` (a Rerun .rrd of an episode or a recording, and PNG
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 
@@ -44,37 +43,6 @@ def register(sub) -> None:
     c.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary (default DICT_5X5_100)")
     c.add_argument("--board-lift-mm", type=float, default=0.0, help="board surface above the stage top [mm]")
     c.set_defaults(func=_needs_extra(_calibrate))
-
-    v = sub.add_parser(
-        "view",
-        help="Rerun recording (.rrd) of an episode's or a recording's camera images and clouds",
-        description="Write a Rerun file (open it with `rerun FILE.rrd`) with the five camera images, the "
-        "per-camera and fused clouds and the gripper's pinch pose over time, for a recorded-frames folder or "
-        "episode K of an episode store (its states re-simulated and seen by the simulated cameras); "
-        "--png keeps PNG renders.",
-    )
-    v.add_argument("source", help="recorded-frames folder or episode store (.zarr)")
-    v.add_argument("--out", required=True, help="output .rrd file")
-    v.add_argument("--rig", help="rig file (default: the recording's, or the packaged rig)")
-    v.add_argument("--episode", type=int, default=0, help="episode index in a store (default 0)")
-    v.add_argument("--png", help="also write one PNG per observation into this folder")
-    v.add_argument("--frames-out", help="also save the simulated frames as a recorded-frames folder")
-    v.add_argument("--max-steps", type=int, help="only the first N observations")
-    v.set_defaults(func=_needs_extra(_view))
-
-
-def _fuse_quietly(frames, rig, n_points=2048, seed=0):
-    """Fuse, printing the pipeline's warnings as one line each on stderr."""
-    import warnings
-
-    from pinchbot.perception.pipeline import fuse_detailed
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        fusion = fuse_detailed(frames, rig, n_points, seed)
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
-    return fusion
 
 
 def _write_cloud(cloud, path: Path) -> None:
@@ -132,6 +100,7 @@ def _load_image(path):
 
 
 def _perceive(args) -> int:
+    from pinchbot.perception.pipeline import fuse_printing_warnings
     from pinchbot.perception.recording import Recording
     from pinchbot.perception.rig import load_rig
 
@@ -144,7 +113,7 @@ def _perceive(args) -> int:
         raise ValueError(f"{out}: --out must end in .ply or .npy")
     indices = range(len(rec)) if args.all else [args.index]
     for k in indices:
-        fusion = _fuse_quietly(rec.frames(k), rig, args.n_points, args.seed)
+        fusion = fuse_printing_warnings(rec.frames(k), rig, args.n_points, args.seed)
         path = out.with_name(f"{out.stem}_{k:06d}{out.suffix}") if args.all else out
         _write_cloud(fusion.cloud, path)
         icp = (
@@ -196,56 +165,4 @@ def _calibrate(args) -> int:
     spec.T_base_cam = T_new
     out = save_rig(rig, args.out or args.rig)
     print(f"wrote {out}")
-    return 0
-
-
-def _view(args) -> int:
-    import numpy as np
-
-    from pinchbot.perception.rig import default_rig, load_rig
-    from pinchbot.perception.viewer import RerunLog, save_observation_png
-
-    src = Path(args.source)
-    if not src.exists():
-        raise FileNotFoundError(f"{src}: no such folder")
-    steps = []  # (frames, pinch pose of the action taken from this state or None)
-    if (src / "frames.json").exists():
-        from pinchbot.perception.recording import Recording
-
-        rec = Recording(src)
-        rig = load_rig(args.rig) if args.rig else (rec.rig or default_rig())
-        n = len(rec) if args.max_steps is None else min(len(rec), args.max_steps)
-        steps = ((rec.frames(k), None) for k in range(n))
-    else:
-        from pinchbot.data.store import EpisodeStore
-        from pinchbot.sim.camera_episodes import episode_frames
-
-        store = EpisodeStore(src)
-        if not 0 <= args.episode < len(store):
-            raise ValueError(f"--episode {args.episode} out of range: the store has {len(store)} episodes")
-        rig = load_rig(args.rig) if args.rig else default_rig()
-        steps = episode_frames(store.episode(args.episode), rig, max_steps=args.max_steps)
-    recorder = None
-    if args.frames_out:
-        from pinchbot.perception.recording import FrameRecorder
-
-        recorder = FrameRecorder(args.frames_out, rig)
-    log = RerunLog(args.out, rig)
-    try:
-        for k, (frames, pinch) in enumerate(steps):
-            fusion = _fuse_quietly(frames, rig, seed=k)
-            log.log(k, frames, fusion, pinch)
-            if recorder is not None:
-                recorder.add(frames)
-            if args.png:
-                save_observation_png(
-                    frames, fusion, Path(args.png) / f"observation_{k:03d}.png", f"observation {k}"
-                )
-            print(
-                f"observation {k}: {len(fusion.cloud)} points, "
-                f"{np.mean([len(c.points_m) for c in fusion.clouds.values()]):.0f} per camera"
-            )
-    finally:
-        path = log.close()
-    print(f"wrote {path} (open with: rerun {path})")
     return 0

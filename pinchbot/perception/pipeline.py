@@ -393,6 +393,20 @@ def fuse_detailed(frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS,
     )
 
 
+def fuse_printing_warnings(
+    frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS, seed: int = 0
+) -> Fusion:
+    """:func:`fuse_detailed`, its warnings printed as one line each on stderr (command-line use)."""
+    import sys
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fusion = fuse_detailed(frames, rig, n_points, seed)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    return fusion
+
+
 def fuse(frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS, seed: int = 0) -> np.ndarray:
     """Fused clay cloud (n_points, 3) float32 [m], robot base frame, from one observation's frames."""
     return fuse_detailed(frames, rig, n_points, seed).cloud

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from pinchbot.perception.frames import CameraFrame
-from pinchbot.perception.pipeline import Fusion, camera_pose
+from pinchbot.perception.pipeline import Fusion, camera_pose, fuse_printing_warnings
+from pinchbot.perception.recording import FrameRecorder
 from pinchbot.perception.rig import Rig
 from pinchbot.utils.io import atomic_save_figure
 
@@ -107,3 +108,30 @@ def save_observation_png(frames: list[CameraFrame], fusion: Fusion | None, path,
     if title:
         fig.suptitle(title)
     return atomic_save_figure(fig, path)
+
+
+def view_observations(
+    steps, rig: Rig, out, png_dir=None, frames_out=None, max_steps: int | None = None
+) -> Path:
+    """Fuse each ``(frames, pinch pose or None)`` of ``steps`` and log it into the Rerun file ``out``
+    (see the module docstring); optionally one PNG per observation into ``png_dir`` and the frames as
+    a recorded-frames folder ``frames_out``. Prints one line per observation; returns the file."""
+    recorder = FrameRecorder(frames_out, rig) if frames_out else None
+    log = RerunLog(out, rig)
+    try:
+        for k, (frames, pinch) in enumerate(steps):
+            if max_steps is not None and k >= max_steps:
+                break
+            fusion = fuse_printing_warnings(frames, rig, seed=k)
+            log.log(k, frames, fusion, pinch)
+            if recorder is not None:
+                recorder.add(frames)
+            if png_dir:
+                save_observation_png(
+                    frames, fusion, Path(png_dir) / f"observation_{k:03d}.png", f"observation {k}"
+                )
+            per_camera = np.mean([len(c.points_m) for c in fusion.clouds.values()])
+            print(f"observation {k}: {len(fusion.cloud)} points, {per_camera:.0f} per camera")
+    finally:
+        path = log.close()
+    return path

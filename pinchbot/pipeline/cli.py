@@ -1,6 +1,10 @@
-"""Sub-commands of the paper pipeline: ``demo`` (end to end) and ``experiment`` (one table or figure)."""
+"""Sub-commands of the paper pipeline: ``demo`` (end to end), ``experiment`` (one table or figure),
+``steer-compare``, and ``run`` (a policy on the robot towards the evaluation's goals, recorded like an
+evaluation: it joins the robot layer and the evaluation's goals and records, hence here)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 EXPERIMENTS = ("table1", "table2", "table3", "fig-shapes", "fig-tsne", "scaling")
 
@@ -91,10 +95,51 @@ def register(sub) -> None:
     c.add_argument("--out", required=True, help="comparison folder")
     c.set_defaults(func=_steer_compare)
 
+    r = sub.add_parser(
+        "run",
+        help="run a policy closed-loop on the robot (franka or sim), recorded like pinchbot eval",
+        description="Run a trained policy on the robot through the one rollout loop (collision projection "
+        "unless --no-projection), every action checked by the safety limits before anything moves. Writes "
+        "OUT/episodes/<name>.json / .npz in the evaluation records' layout, plus per pinch the safety "
+        "decision, the commanded waypoints and timings; OUT/robot/<name>/ journals every step (cloud, camera "
+        "frames). Ctrl-C stops the robot and opens the gripper; the same command resumes the episode. "
+        "With --robot sim and --goal DIAMETER_CM the episode is the one `pinchbot eval` runs for that goal, "
+        "run and height.",
+    )
+    r.add_argument("--robot", required=True, choices=("franka", "sim"))
+    r.add_argument("--policy", required=True, help="training run directory")
+    r.add_argument(
+        "--goal",
+        required=True,
+        help="goal cloud (.npy (N, 3) [m] or .ply), or a bowl diameter in cm (7-12: the evaluation goal)",
+    )
+    r.add_argument("--rig", default=None, help="rig file (cameras); required with --robot franka")
+    r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--dry-run", action="store_true", help="plan, check, print and record; move nothing")
+    r.add_argument("--config", default=None, help="robot preset or YAML (default robot-<ROBOT>)")
+    r.add_argument("--run", type=int, default=0, help="evaluation run index for a diameter goal (default 0)")
+    r.add_argument(
+        "--height-cm",
+        "--height",
+        dest="height_cm",
+        type=float,
+        default=6.0,
+        help="cylinder height in cm (as for collect and eval; default 6)",
+    )
+    r.add_argument("--seed", type=int, default=0, help="env / policy seed for a goal file (default 0)")
+    r.add_argument("--max-actions", type=int, default=100, help="action cap (default 100)")
+    r.add_argument("--gamma-threshold", type=float, default=0.95, help="stop when gamma exceeds this")
+    r.add_argument("--no-projection", action="store_true", help="execute the raw policy actions")
+    r.add_argument("--margin-mm", type=float, default=None, help="projection margin in mm (default 15)")
+    r.add_argument("--device", default="cpu", help="torch device for the policy (default cpu)")
+    r.add_argument(
+        "--goal-cache", default=None, help="folder caching goal demonstrations (default OUT/goals)"
+    )
+    r.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="robot config overrides")
+    r.set_defaults(func=_run)
+
 
 def _steer_compare(args) -> int:
-    from pathlib import Path
-
     from pinchbot.pipeline.steering import compare_steering
 
     policies = {"base": args.policy}
@@ -145,7 +190,6 @@ def _experiment(args) -> int:
             raise ValueError(f"--demos must be comma-separated integers, got {args.demos!r}") from None
     if args.name == "scaling":
         from dataclasses import replace
-        from pathlib import Path
 
         from pinchbot.pipeline.budgets import BUDGETS
         from pinchbot.pipeline.scaling import DEFAULT_DEMOS, run_scaling
@@ -171,4 +215,102 @@ def _experiment(args) -> int:
     )
     for p in paths:
         print(p)
+    return 0
+
+
+def _episode_spec(args, policy):
+    """EpisodeSpec for ``--goal`` and the sub-goal schedule the policy needs (or None)."""
+    from pinchbot.control.subgoals import SubgoalSchedule
+    from pinchbot.eval.goals import goal_episode, goal_specs
+    from pinchbot.eval.sources import policy_subgoal_spec
+    from pinchbot.robot.build import height_m
+    from pinchbot.robot.run import EpisodeSpec
+    from pinchbot.utils.io import load_cloud
+
+    sub = policy_subgoal_spec(policy)
+    try:
+        diameter = float(args.goal)
+    except ValueError:
+        diameter = None
+    if diameter is None:
+        goal = load_cloud(args.goal)
+        if sub:
+            raise ValueError("a sub-goal policy needs a goal demonstration: give --goal as a diameter in cm")
+        name = f"{Path(args.goal).stem}_seed{args.seed}"
+        return EpisodeSpec(name, goal, height_m(args), args.seed, args.seed), None
+    spec = goal_specs((diameter,), args.run + 1, (height_m(args),))[args.run]
+    ep = goal_episode(spec, args.goal_cache or Path(args.out) / "goals")
+    es = EpisodeSpec(
+        spec.name,
+        ep.clouds[-1],
+        spec.height_m,
+        spec.seed,
+        spec.seed,
+        goal_cm=spec.diameter_cm,
+        run=spec.run,
+        goal_seed=spec.seed,
+        goal_demo_actions=len(ep.actions),
+        subgoals=list(sub) if sub else None,
+    )
+    return es, SubgoalSchedule(ep.clouds, *sub) if sub else None
+
+
+def _run(args) -> int:
+    from pinchbot.robot.build import robot_errors
+
+    return robot_errors(_run_on_robot)(args)
+
+
+def _run_on_robot(args) -> int:
+    import torch
+
+    from pinchbot.control.projection import ProjectionConfig
+    from pinchbot.control.rollout import RolloutConfig
+    from pinchbot.eval import eval_dir
+    from pinchbot.eval.runner import EVAL_TORCH_THREADS
+    from pinchbot.eval.sources import PolicySource
+    from pinchbot.robot.build import build_robot
+    from pinchbot.robot.run import run_on_robot
+
+    source_of_actions = PolicySource(args.policy)  # the evaluation's loader: same policy, same name
+    proj = ProjectionConfig(enabled=not args.no_projection)
+    if args.margin_mm is not None:
+        proj.margin_m = args.margin_mm / 1000.0
+        proj.__post_init__()
+    cfg = RolloutConfig(gamma_threshold=args.gamma_threshold, max_actions=args.max_actions, projection=proj)
+    robot, source = build_robot(args.robot, args.config, args.overrides, args.rig, args.dry_run)
+    # As `pinchbot eval`: one torch thread, so the actions are the evaluation's bit for bit.
+    torch.set_num_threads(EVAL_TORCH_THREADS)
+    policy = source_of_actions.load(args.device)
+    spec, subgoals = _episode_spec(args, policy)
+    rec = run_on_robot(
+        robot,
+        source,
+        policy,
+        spec,
+        args.out,
+        eval_dir,
+        cfg,
+        subgoals,
+        policy_name=source_of_actions.name,
+        dry_run=args.dry_run,
+    )
+    if args.dry_run:
+        for p in rec["pinches"]:
+            status = "commanded, nothing moved" if p["status"] == "executed" else p["status"]
+            print(f"pinch {p['step']}: {status}")
+            for w in p["waypoints"] or []:
+                pos = ", ".join(f"{v:.4f}" for v in w["position_m"])
+                eul = ", ".join(f"{v:.1f}" for v in w["euler_deg"])
+                print(
+                    f"  {w['phase']:9s} {w['kind']:7s} ({pos}) m  ({eul}) deg  "
+                    f"gap {w['gap_m']:.4f} m  {w['duration_s']:.2f} s"
+                )
+    for r in rec["refused"]:
+        print(f"refused at step {r['step']}: {'; '.join(r['reasons'])}")
+    f = rec["final"]
+    print(
+        f"{spec.name}: {rec['n_actions']} pinches, stop: {rec['stop_reason']}, CD {f['cd_mm']:.2f} mm, "
+        f"EMD {f['emd_mm']:.2f} mm; record: {Path(args.out) / 'episodes' / (spec.name + '.json')}"
+    )
     return 0

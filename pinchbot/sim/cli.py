@@ -144,6 +144,23 @@ def register(sub) -> None:
     k.add_argument("folder", help="a `pinchbot sim compare` output folder")
     k.set_defaults(func=_calibrate)
 
+    v = sub.add_parser(
+        "view",
+        help="Rerun recording (.rrd) of an episode's or a recording's camera images and clouds",
+        description="Write a Rerun file (open it with `rerun FILE.rrd`) with the five camera images, the "
+        "per-camera and fused clouds and the gripper's pinch pose over time, for a recorded-frames folder or "
+        "episode K of an episode store (its states re-simulated and seen by the simulated cameras); "
+        "--png keeps PNG renders.",
+    )
+    v.add_argument("source", help="recorded-frames folder or episode store (.zarr)")
+    v.add_argument("--out", required=True, help="output .rrd file")
+    v.add_argument("--rig", help="rig file (default: the recording's, or the packaged rig)")
+    v.add_argument("--episode", type=int, default=0, help="episode index in a store (default 0)")
+    v.add_argument("--png", help="also write one PNG per observation into this folder")
+    v.add_argument("--frames-out", help="also save the simulated frames as a recorded-frames folder")
+    v.add_argument("--max-steps", type=int, help="only the first N observations")
+    v.set_defaults(func=_view)
+
 
 def _collect(args) -> int:
     from pinchbot.sim.collect import collect_demonstrations
@@ -245,4 +262,38 @@ def _calibrate(args) -> int:
     print(format_table(result))
     atomic_write_json(folder / "calibrate.json", result)
     print(f"wrote {folder / 'calibrate.json'}")
+    return 0
+
+
+def _view(args) -> int:
+    """Recorded frames as they are; a stored episode's states re-simulated and seen by the cameras."""
+    from pinchbot.perception.rig import default_rig, load_rig
+
+    src = Path(args.source)
+    if not src.exists():
+        raise FileNotFoundError(f"{src}: no such folder")
+    try:
+        from pinchbot.perception.viewer import view_observations
+
+        if (src / "frames.json").exists():
+            from pinchbot.perception.recording import Recording
+
+            rec = Recording(src)
+            rig = load_rig(args.rig) if args.rig else (rec.rig or default_rig())
+            steps = ((rec.frames(k), None) for k in range(len(rec)))
+        else:
+            from pinchbot.data.store import EpisodeStore
+            from pinchbot.sim.camera_episodes import episode_frames
+
+            store = EpisodeStore(src)
+            if not 0 <= args.episode < len(store):
+                raise ValueError(
+                    f"--episode {args.episode} out of range: the store has {len(store)} episodes"
+                )
+            rig = load_rig(args.rig) if args.rig else default_rig()
+            steps = episode_frames(store.episode(args.episode), rig, max_steps=args.max_steps)
+        path = view_observations(steps, rig, args.out, args.png, args.frames_out, args.max_steps)
+    except ImportError as e:  # a missing extra (rerun-sdk: [viz]): one sentence naming it
+        raise ValueError(str(e)) from None
+    print(f"wrote {path} (open with: rerun {path})")
     return 0
