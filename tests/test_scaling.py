@@ -19,6 +19,8 @@ def test_scaling_trains_one_policy_per_number_of_demonstrations_and_tabulates_th
     for n in (2, 3):
         run = tmp_path / f"n{n:04d}" / "runs" / "pointnet-binary-goal-diffusion-pretrained"
         assert read_run_info(run)["finished"]
+        # The demo's recipe: it stops on the plateau rule (docs/termination.md).
+        assert "termination: plateau" in (run / "policy.yaml").read_text()
     # One pre-trained encoder and one goal cache serve every N.
     assert (tmp_path / "pretrain" / "pointnet").is_dir() and not (tmp_path / "n0002" / "pretrain").exists()
     assert (tmp_path / "figures" / "scaling.png").stat().st_size > 1000

@@ -27,6 +27,7 @@ import numpy as np
 from pinchbot.eval.eval_dir import final_metrics, load_episodes
 from pinchbot.eval.stats import mean_std_n
 from pinchbot.pipeline.budgets import Budget, Variant
+from pinchbot.pipeline.demo import DEMO_TRAIN_OVERRIDES
 from pinchbot.pipeline.experiments import Experiment
 from pinchbot.utils.io import atomic_save_figure, atomic_write_text
 
@@ -42,10 +43,21 @@ METRICS = (
 
 
 def scaling_budget(base: Budget, n_demos: int, goals_cm=SCALING_GOALS_CM, runs=SCALING_RUNS) -> Budget:
-    """``base`` with ``n_demos`` demonstrations, evaluated on the scaling goals."""
+    """``base`` with ``n_demos`` demonstrations, the demo's termination (the plateau rule, inference
+    only: the weights are those of ``base``'s recipe), evaluated on the scaling goals."""
     if n_demos < 1:
         raise ValueError(f"--demos must be positive numbers of demonstrations, got {n_demos}")
-    return replace(base, name=f"{base.name}-n{n_demos}", n_demos=n_demos, goals_cm=tuple(goals_cm), runs=runs)
+    overrides = tuple(base.train_overrides) + tuple(
+        o for o in DEMO_TRAIN_OVERRIDES if o not in base.train_overrides
+    )
+    return replace(
+        base,
+        name=f"{base.name}-n{n_demos}",
+        n_demos=n_demos,
+        goals_cm=tuple(goals_cm),
+        runs=runs,
+        train_overrides=overrides,
+    )
 
 
 def run_scaling(
