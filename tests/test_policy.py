@@ -165,3 +165,32 @@ def test_embed_maps_metre_clouds_to_one_embedding_each():
     emb = policy.embed(episodes[0].clouds[:5], batch_size=2)
     assert emb.shape == (5, cfg.policy.embed_dim) and emb.dtype == np.float32
     np.testing.assert_allclose(emb[3], policy.embed(episodes[0].clouds[3:4])[0], rtol=1e-5, atol=1e-6)
+
+
+def test_several_samples_per_replanning_execute_their_medoid_or_their_mean():
+    from pinchbot.policy.policy import reduce_samples
+
+    cfg, episodes, normalizer, model = _setup()
+    obs = _obs(episodes[0], t=2)
+    batch = PinchBotPolicy(model, normalizer, seed=7)._observation_batch(obs)  # (the seed picks points)
+    g = torch.Generator().manual_seed(7)
+    with torch.no_grad():  # the 5 chunks a samples=5 policy with seed 7 draws in one batch
+        chunks = model.sample(model.condition(batch).expand(5, -1), make_inference_scheduler(cfg.policy), g)
+    head = chunks[:, :4].reshape(5, -1)
+    medoid = int(torch.cdist(head, head).sum(dim=1).argmin())
+    prev = np.asarray(HOME_ACTION, dtype=np.float64)[:7]
+    for how, expected in (("medoid", chunks[medoid]), ("mean", chunks.mean(dim=0))):
+        cfg5, *_ = _setup("policy.samples=5", f"policy.sample_reduce={how}")
+        model.cfg = cfg5.policy  # same weights, the inference settings of cfg5
+        got = PinchBotPolicy(model, normalizer, seed=7).predict_chunk(obs)
+        np.testing.assert_allclose(
+            got, normalizer.unnormalize_chunk(expected.double().numpy(), prev), atol=1e-6
+        )
+    assert torch.equal(reduce_samples(chunks[:1], 4), chunks[0])  # one sample: itself
+    # The medoid is the central sample: an outlier chunk is never picked.
+    far = torch.cat([chunks, chunks[:1] + 10.0])
+    assert not torch.equal(reduce_samples(far, 4), far[-1])
+    with pytest.raises(ValueError, match="policy.samples must be a positive integer"):
+        _setup("policy.samples=0")
+    with pytest.raises(ValueError, match="policy.sample_reduce must be one of"):
+        _setup("policy.sample_reduce=median")

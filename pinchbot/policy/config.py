@@ -19,6 +19,7 @@ from pinchbot.models.unet import UNET_PRESETS
 
 OBJECTIVES = ("diffusion", "regression")
 TERMINATIONS = ("chunk", "plateau")
+SAMPLE_REDUCTIONS = ("medoid", "mean")
 INFERENCE_SCHEDULERS = ("ddpm", "ddim")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 
@@ -59,6 +60,11 @@ class PolicyConfig:
     plateau_window: actions over which the best CD so far must improve (>= 1).
     plateau_gain_mm: the improvement [mm] below which the shape counts as no longer approaching the
         goal (>= 0).
+    samples: chunks drawn per replanning (diffusion; >= 1, default 1, the paper's). With more, one
+        batch of ``samples`` chunks is denoised and reduced by ``sample_reduce``: "medoid" executes the
+        sampled chunk whose executed actions (the first ``n_action_steps``, normalised) lie closest to
+        the others' (the least summed distance: a real sample, so a multimodal choice stays one mode),
+        "mean" their average. Inference only, like ``termination``; docs/termination.md measures it.
     """
 
     objective: str = "diffusion"
@@ -83,6 +89,8 @@ class PolicyConfig:
     termination: str = "chunk"
     plateau_window: int = 8
     plateau_gain_mm: float = 0.5
+    samples: int = 1
+    sample_reduce: str = "medoid"
 
     def __post_init__(self):
         check(
@@ -183,6 +191,14 @@ class PolicyConfig:
         check(
             isinstance(self.plateau_gain_mm, (int, float)) and self.plateau_gain_mm >= 0,
             f"policy.plateau_gain_mm must be a number >= 0, got {self.plateau_gain_mm!r}",
+        )
+        check(
+            _positive_int(self.samples),
+            f"policy.samples must be a positive integer, got {self.samples!r}",
+        )
+        check(
+            self.sample_reduce in SAMPLE_REDUCTIONS,
+            f"policy.sample_reduce must be one of {SAMPLE_REDUCTIONS}, got {self.sample_reduce!r}",
         )
 
     def check_against(self, data) -> None:

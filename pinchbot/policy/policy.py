@@ -88,7 +88,9 @@ class PinchBotPolicy:
         batch = self._observation_batch(observation)
         with torch.no_grad():
             cond = self.model.condition(batch)
-            chunk = self.model.sample(cond, self.scheduler, self.generator)[0]
+            k = self.cfg.samples if self.cfg.objective == "diffusion" else 1
+            chunks = self.model.sample(cond.expand(k, -1), self.scheduler, self.generator)
+            chunk = reduce_samples(chunks, self.n_action_steps, self.cfg.sample_reduce)
         prev = np.asarray(observation["agent_pos"], dtype=np.float64).reshape(-1)[:PHYSICAL_ACTION_DIM]
         return self.normalizer.unnormalize_chunk(chunk.double().cpu().numpy(), prev)
 
@@ -169,6 +171,17 @@ class PinchBotPolicy:
                 np.stack([self._cloud(c, f"observation subgoals[{i}]") for i, c in enumerate(sub)])
             )
         return batch
+
+
+def reduce_samples(chunks: torch.Tensor, n_executed: int, how: str = "medoid") -> torch.Tensor:
+    """(K, horizon, 8) normalised chunks -> one (horizon, 8): the medoid over the first ``n_executed``
+    actions (the chunk with the least summed Euclidean distance to the others) or the mean."""
+    if len(chunks) == 1:
+        return chunks[0]
+    if how == "mean":
+        return chunks.mean(dim=0)
+    head = chunks[:, :n_executed].reshape(len(chunks), -1)
+    return chunks[int(torch.cdist(head, head).sum(dim=1).argmin())]
 
 
 def plateau_reached(cd_mm, window: int, gain_mm: float) -> bool:
