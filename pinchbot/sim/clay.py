@@ -49,20 +49,19 @@ def _finger_sdf(qx, qy, qz, gap, geom):
     bend = sag * (1.0 - u * u) if u * u < 1.0 else 0.0
     dx = abs(qx) - half_w
     dz = max(-body - qz, qz - tip)
-    dy0 = max(-0.5 * gap - thick + bend - qy, qy - (-0.5 * gap + bend))
-    dy1 = max(0.5 * gap + bend - qy, qy - (0.5 * gap + thick + bend))
-    # The distance grows monotonically with dy (each float operation does), so where finger 0 is
-    # no farther along y it is the nearer one (or tied, which finger 0 wins): finger 1 is not needed.
-    ox, oz = max(dx, 0.0), max(dz, 0.0)
-    oy = max(dy0, 0.0)
-    best = np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(dx, max(dy0, dz)), 0.0)
-    who = 0
-    if dy1 < dy0:
-        oy = max(dy1, 0.0)
-        sdf = np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(dx, max(dy1, dz)), 0.0)
+    best = 1e9
+    who = -1
+    for f in range(2):
+        if f == 0:
+            y_lo, y_hi = -0.5 * gap - thick + bend, -0.5 * gap + bend
+        else:
+            y_lo, y_hi = 0.5 * gap + bend, 0.5 * gap + thick + bend
+        dy = max(y_lo - qy, qy - y_hi)
+        ox, oy, oz = max(dx, 0.0), max(dy, 0.0), max(dz, 0.0)
+        sdf = np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(dx, max(dy, dz)), 0.0)
         if sdf < best:
             best = sdf
-            who = 1
+            who = f
     return best, who
 
 
