@@ -84,6 +84,22 @@ def test_ddim_sampling_from_given_noise_equals_sampling_from_the_generator_that_
         policy.model.sample(cond, policy.scheduler, None, noise=noise[:, :3])
 
 
+def test_the_compiled_decoder_computes_the_eager_unets_chunks_bit_for_bit(base_run):
+    from pinchbot.policy.steered import steered_from_base
+
+    policy = steered_from_base(load_policy(base_run), None, max_sigma=1.5)
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(3):
+        cond = torch.randn(1, policy.obs_dim, generator=gen)
+        action = torch.rand(1, policy.horizon, 8, generator=gen) * 2 - 1
+        noise = 1.5 * action
+        eager = policy.model.sample(cond, policy.scheduler, None, noise=noise)
+        compiled = policy.model.sample(cond, policy.scheduler, None, noise=noise, unet=policy.decoder())
+        assert torch.equal(eager, compiled)
+        chunk = policy.decode(cond[0].numpy(), action.reshape(-1).numpy())
+        np.testing.assert_array_equal(chunk, policy.normalizer.unnormalize_action(eager[0].double().numpy()))
+
+
 def test_a_steering_run_loads_as_a_steered_policy_whose_noise_is_the_sac_actors(steered_run, base_run):
     from pinchbot.steer.env import NoiseSteeringEnv, SteerGoal
     from pinchbot.steer.train import SAC_STATE, STATE_DIR, _make_sac

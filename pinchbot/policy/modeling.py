@@ -163,13 +163,15 @@ class PolicyModel(nn.Module):
         scheduler=None,
         generator: torch.Generator | None = None,
         noise: torch.Tensor | None = None,
+        unet=None,
     ) -> torch.Tensor:
         """Condition (B, cond_dim) -> normalised chunks (B, horizon, 8).
 
         Diffusion: start from N(0, I) drawn with ``generator`` (a CPU generator is fine on any device),
         or from ``noise`` (B, horizon, 8) when given (the latent action a steering actor picks), and
         denoise with ``scheduler`` (``make_inference_scheduler``; timesteps already set).
-        Regression: one forward pass; ``scheduler`` and ``generator`` are unused.
+        Regression: one forward pass; ``scheduler`` and ``generator`` are unused. ``unet``: a
+        compiled copy of ``self.unet`` to denoise with (``SteeredPolicy.decode``'s); default this one.
         """
         if self.cfg.objective == "regression":
             return self.regress(cond)
@@ -183,7 +185,8 @@ class PolicyModel(nn.Module):
             raise ValueError(f"noise must have shape {shape}, got {tuple(noise.shape)}")
         else:
             x = noise.to(device=cond.device, dtype=cond.dtype)
+        net = self.unet if unet is None else unet
         for t in scheduler.timesteps:
-            eps = self.unet(x, t.to(cond.device), cond)
+            eps = net(x, t.to(cond.device), cond)
             x = scheduler.step(eps, t, x, generator=generator).prev_sample
         return x

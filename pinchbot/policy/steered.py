@@ -16,6 +16,7 @@ its deterministic action is reproduced here without the RL library.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +72,7 @@ class SteeredPolicy(PinchBotPolicy):
         self.actor = actor.to(self.device).eval() if actor is not None else None
         self.obs_dim = int(model.cond_dim)
         self.action_dim = int(self.horizon * ACTION_DIM)
+        self._decoder = None
 
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed=seed)
@@ -89,8 +91,29 @@ class SteeredPolicy(PinchBotPolicy):
         c = torch.as_tensor(np.asarray(cond, dtype=np.float32)[None], device=self.device)
         noise = torch.as_tensor(self.max_sigma * a[None], device=self.device)
         with torch.no_grad():
-            chunk = self.model.sample(c, self.scheduler, self.generator, noise=noise)[0]
+            chunk = self.model.sample(c, self.scheduler, self.generator, noise=noise, unet=self.decoder())[0]
         return self.normalizer.unnormalize_action(chunk.double().cpu().numpy())
+
+    def decoder(self):
+        """The denoising network ``decode`` runs: for a diffusion policy, the base's U-Net traced and
+        frozen by TorchScript for batches of one (once, on the first call), which computes the same
+        floats (``tests/test_steer.py``) in about half the time (most of an eager call is Python
+        dispatch of small layers; ``benchmarks/bench_steer.py``). The frozen copy keeps the weights
+        of that first call: the base policy is frozen while it is steered. ``None`` (the model's
+        own U-Net) for a regression policy."""
+        if self._decoder is None and self.cfg.objective == "diffusion":
+            x = torch.zeros(1, self.horizon, ACTION_DIM, device=self.device)
+            c = torch.zeros(1, self.obs_dim, device=self.device)
+            t = self.scheduler.timesteps[0].to(self.device)
+            with torch.no_grad(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                warnings.simplefilter("ignore", DeprecationWarning)  # TorchScript (torch >= 2.10)
+                try:
+                    traced = torch.jit.trace(self.model.unet.eval(), (x, t, c), check_trace=False)
+                    self._decoder = torch.jit.freeze(traced)
+                except (RuntimeError, AttributeError):  # a torch without TorchScript: the eager U-Net
+                    self._decoder = self.model.unet
+        return self._decoder
 
     def act(self, cond) -> np.ndarray:
         """The actor's deterministic action (horizon*8,) in [-1, 1] for a condition vector."""

@@ -118,7 +118,7 @@ class NoiseSteeringEnv(gym.Env):
                 break
             if self._n >= r.max_actions:
                 break
-        self._cd = chamfer_mm(self._cloud, self._goal)
+        self._cd = float(info["cd_mm"])  # PinchPot-v0's CD of this cloud to this goal (not computed again)
         rc = self.reward_cfg
         reward = cd_before - self._cd - (rc.tear_penalty_mm if torn and not self._torn else 0.0)
         self._torn = self._torn or torn
