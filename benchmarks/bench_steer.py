@@ -5,7 +5,11 @@ The RL loop is ``pinchbot steer``'s: Stable-Baselines3 SAC (the default ``SteerC
 replanning of the frozen policy + up to 4 pinches in PinchPot-v0, each with a 2048-point observation
 and its CD). The reference is ``benchmarks/bench_sim.py``'s ``measure``: random pinches through
 ``gym.make("PinchPot-v0")`` and the demonstrator's pinches with observations, timed in this process.
-It also splits one transition's time into its parts (DDIM decode, condition, pinches, SAC update).
+It also splits one transition's time into its parts (DDIM decode, condition, pinches, SAC update),
+times the decode with the compiled U-Net ``SteeredPolicy.decode`` uses against the eager one, and
+gives the share of the loop's CPU time spent in PinchPot-v0's steps: the loop's pinch rate over the
+simulator's rate on the same pinches, which a shared machine's load does not move (the ratios to
+bench_sim's rates compare runs a minute apart, whose load may differ).
 
 Run: .venv/bin/python benchmarks/bench_steer.py --policy RUN [--transitions 60]
 (single-threaded torch, like ``pinchbot steer``; the load average is printed with the figures).
@@ -44,6 +48,7 @@ def main() -> None:
     load0 = os.getloadavg()[0]
     sim = measure(repeats=2)
     sim_rate = {k: N_PINCHES / np.median([w for w, _ in sim[k]]) for k in ("random_env", "demo_obs")}
+    sim_cpu_rate = N_PINCHES / np.median([c for _, c in sim["random_env"]])
 
     cfg = SteerConfig(goals_cm=(6.0,), heights_m=(0.065,), goal_variants=1, learning_starts=0)
     cfg.steps = args.transitions + 300  # the buffer size; batch 256 needs transitions in the buffer
@@ -65,29 +70,55 @@ def main() -> None:
         def _on_step(self):
             return True
 
+    # CPU time spent inside the simulator's steps during the loop (the same load as the loop's own).
+    sim_step, in_sim = env.sim.step, [0.0]
+
+    def timed_step(action):
+        t = time.process_time()
+        out = sim_step(action)
+        in_sim[0] += time.process_time() - t
+        return out
+
+    env.sim.step = timed_step
     p0 = env.pinches
     w, c = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=args.transitions, callback=Count())
     loop_wall, loop_cpu = time.perf_counter() - w, time.process_time() - c
+    env.sim.step = sim_step
     pinches = env.pinches - p0
 
     # One transition's parts, timed on their own.
     cond, _ = env.reset()
     a = np.zeros(steered.action_dim, np.float32)
     t_decode = _median(lambda: steered.decode(cond, a), 10)
+    c, noise = torch.as_tensor(cond[None]), torch.zeros(1, steered.horizon, 8)
+    t_eager = _median(lambda: base.model.sample(c, steered.scheduler, None, noise=noise), 10)
     t_observe = _median(lambda: steered.observe(env._obs), 10)
     t_update = _median(lambda: model.train(gradient_steps=1, batch_size=cfg.batch_size), 10)
     load1 = os.getloadavg()[0]
 
     rl_rate = pinches / loop_wall
     print(f"load average (1 min): {load0:.1f} before, {load1:.1f} after, on {os.cpu_count()} cores")
-    print(f"bench_sim random pinches, PinchPot-v0 : {sim_rate['random_env']:6.1f} pinches/s")
+    print(
+        f"bench_sim random pinches, PinchPot-v0 : {sim_rate['random_env']:6.1f} pinches/s"
+        f" ({sim_cpu_rate:.1f} per CPU-s)"
+    )
     print(f"bench_sim demonstrator pinches + obs  : {sim_rate['demo_obs']:6.1f} pinches/s")
     print(
         f"steering RL loop (SAC, {args.transitions} transitions, {pinches} pinches): "
         f"{rl_rate:6.1f} pinches/s wall ({pinches / loop_cpu:.1f} per CPU-s) = "
-        f"{rl_rate / sim_rate['random_env']:.2f}x PinchPot-v0's, "
+        f"{rl_rate / sim_rate['random_env']:.2f}x PinchPot-v0's "
+        f"({pinches / loop_cpu / sim_cpu_rate:.2f}x per CPU-s), "
         f"{rl_rate / sim_rate['demo_obs']:.2f}x the demonstrator mix's"
+    )
+    print(
+        f"inside the loop: PinchPot-v0 steps {in_sim[0]:.1f} of {loop_cpu:.1f} CPU-s = "
+        f"{in_sim[0] / loop_cpu:.2f} "
+        f"(the loop's rate / the same pinches' simulator-only rate, load-independent)"
+    )
+    print(
+        f"DDIM decode (batch 1): compiled U-Net {1000 * t_decode:.0f} ms, eager {1000 * t_eager:.0f} ms "
+        f"({t_eager / t_decode:.2f}x)"
     )
     per = loop_wall / args.transitions
     rest = per - t_decode - t_observe - t_update
