@@ -70,21 +70,30 @@ def main() -> None:
         def _on_step(self):
             return True
 
-    # CPU time spent inside the simulator's steps during the loop (the same load as the loop's own).
-    sim_step, in_sim = env.sim.step, [0.0]
+    # CPU time spent in the loop's parts (the simulator's steps, the DDIM decode, the SAC updates),
+    # under the same load as the loop's own.
+    cpu = {"sim": 0.0, "decode": 0.0, "sac": 0.0}
 
-    def timed_step(action):
-        t = time.process_time()
-        out = sim_step(action)
-        in_sim[0] += time.process_time() - t
-        return out
+    def timed(fn, key):
+        def wrapper(*a, **kw):
+            t = time.process_time()
+            out = fn(*a, **kw)
+            cpu[key] += time.process_time() - t
+            return out
 
-    env.sim.step = timed_step
+        return wrapper
+
+    sim_step, decode, train = env.sim.step, steered.decode, model.train
+    env.sim.step, steered.decode, model.train = (
+        timed(sim_step, "sim"),
+        timed(decode, "decode"),
+        timed(train, "sac"),
+    )
     p0 = env.pinches
     w, c = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=args.transitions, callback=Count())
     loop_wall, loop_cpu = time.perf_counter() - w, time.process_time() - c
-    env.sim.step = sim_step
+    env.sim.step, steered.decode, model.train = sim_step, decode, train
     pinches = env.pinches - p0
 
     # One transition's parts, timed on their own.
@@ -112,9 +121,10 @@ def main() -> None:
         f"{rl_rate / sim_rate['demo_obs']:.2f}x the demonstrator mix's"
     )
     print(
-        f"inside the loop: PinchPot-v0 steps {in_sim[0]:.1f} of {loop_cpu:.1f} CPU-s = "
-        f"{in_sim[0] / loop_cpu:.2f} "
-        f"(the loop's rate / the same pinches' simulator-only rate, load-independent)"
+        f"the loop's {loop_cpu:.1f} CPU-s: PinchPot-v0 steps {cpu['sim']:.1f} "
+        f"({cpu['sim'] / loop_cpu:.2f}: the loop's rate / the same pinches' simulator-only rate), "
+        f"DDIM decode {cpu['decode']:.1f}, SAC updates "
+        f"{cpu['sac']:.1f}, the rest {loop_cpu - sum(cpu.values()):.1f}"
     )
     print(
         f"DDIM decode (batch 1): compiled U-Net {1000 * t_decode:.0f} ms, eager {1000 * t_eager:.0f} ms "

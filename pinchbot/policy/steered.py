@@ -97,8 +97,9 @@ class SteeredPolicy(PinchBotPolicy):
     def decoder(self):
         """The denoising network ``decode`` runs: for a diffusion policy, the base's U-Net traced and
         frozen by TorchScript for batches of one (once, on the first call), which computes the same
-        floats (``tests/test_steer.py``) in about half the time (most of an eager call is Python
-        dispatch of small layers; ``benchmarks/bench_steer.py``). The frozen copy keeps the weights
+        floats (``tests/test_steer.py``) in about 0.6x the time (most of an eager call is Python
+        dispatch of small layers; ``benchmarks/bench_steer.py``), after a one-time ~0.3 s of tracing
+        and optimisation on the first call. The frozen copy keeps the weights
         of that first call: the base policy is frozen while it is steered. ``None`` (the model's
         own U-Net) for a regression policy."""
         if self._decoder is None and self.cfg.objective == "diffusion":
