@@ -6,9 +6,11 @@ of ``pinchbot sim compare``. For each MPM grid spacing: particles, substeps, sec
 warm-up that compiles the kernels), dense CD (8192 points) to the voxel result and to the finest
 MPM result (the resolution floor: how far MPM's answer still moves with its own resolution).
 
-Run: .venv/bin/python benchmarks/bench_mpm.py [--cells-mm 8,6,5,4] [--mach 0.03] [--device cpu]
-     [--voxel-push 4,5] [--json out.json]
-The MPM kernels are serial numba CPU code: --device takes cpu only (there is no GPU path; docs/mpm.md).
+Run: .venv/bin/python benchmarks/bench_mpm.py [--backend newton|own] [--device cpu|cuda]
+     [--cells-mm 8,6,5,4] [--mach 0.03] [--voxel-push 4,5] [--json out.json]
+--backend newton (default): NVIDIA Newton's implicit MPM (the [mpm] extra), Warp kernels on --device
+cpu or cuda; its first run compiles Warp's kernels (minutes on CPU; cached in ~/.cache/warp), the
+compile / warm-up time is printed. --backend own: the package's serial numba MLS-MPM, cpu only.
 The machine may be shared: the ratios are measured in one process; the load average is printed.
 """
 
@@ -24,8 +26,9 @@ import numpy as np
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--cells-mm", default="8,6,5,4", help="MPM grid spacings in mm, coarse to fine")
-    p.add_argument("--mach", type=float, default=0.03, help="finger speed / wave speed (default 0.03)")
-    p.add_argument("--device", default="cpu", help="cpu (the only device of these kernels)")
+    p.add_argument("--backend", choices=("newton", "own"), default="newton", help="MPM engine (newton)")
+    p.add_argument("--mach", type=float, default=0.03, help="own backend: finger speed / wave speed (0.03)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (newton backend; own runs on cpu only)")
     p.add_argument("--dense", type=int, default=8192, help="dense sample size for CD")
     p.add_argument(
         "--voxel-push",
@@ -34,14 +37,22 @@ def main() -> int:
     )
     p.add_argument("--json", help="also write the figures to this JSON file")
     args = p.parse_args()
-    if args.device != "cpu":
-        p.error(f"--device {args.device}: the MPM kernels are serial numba CPU kernels; only cpu runs them")
+    if args.backend == "own" and args.device != "cpu":
+        p.error(f"--device {args.device}: the own backend's kernels are serial numba CPU kernels; use cpu")
+    if args.device != "cpu" and not args.device.startswith("cuda"):
+        p.error(f"--device must be cpu or cuda[:N], got {args.device!r}")
     cells = sorted((float(c) / 1000 for c in args.cells_mm.split(",")), reverse=True)
 
     from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm
-    from pinchbot.sim.compare import default_cases
-    from pinchbot.sim.mpm import MPMClay, MPMConfig
+    from pinchbot.sim.compare import default_cases, make_mpm_clay
+    from pinchbot.sim.mpm import MPMConfig
+    from pinchbot.sim.mpm_newton import NewtonMPMConfig
     from pinchbot.sim.world import ClayWorld, SimConfig
+
+    def config(cell_m, **kw):
+        if args.backend == "own":
+            return MPMConfig(cell_m=cell_m, mach=kw.get("mach", args.mach))
+        return NewtonMPMConfig(cell_m=cell_m, device=args.device)
 
     case = default_cases("quick")[0]
     action = case.actions[0]
@@ -66,16 +77,16 @@ def main() -> int:
         wp.pinch(action)
         push_dense[push] = wp.sample_surface(args.dense, seed=1)
 
-    # Warm-up: compile the MPM kernels on a tiny run.
+    # Warm-up: compile the MPM kernels on a tiny run (a pinch at 10 mm).
     t0 = time.perf_counter()
-    m = MPMClay(MPMConfig(cell_m=0.01, mach=0.2))
+    m = make_mpm_clay(config(0.01, mach=0.2))
     m.reset(case.height_m)
-    m._run(2, True, np.eye(3), np.zeros(3), np.zeros(3), 0.04, 0.0, np.zeros((2, 3)))
+    m.pinch(action)
     compile_s = time.perf_counter() - t0
 
     rows, clouds = [], {}
     for cell in cells:
-        m = MPMClay(MPMConfig(cell_m=cell, mach=args.mach))
+        m = make_mpm_clay(config(cell))
         m.reset(case.height_m)
         t0 = time.perf_counter()
         info = m.pinch(action)
@@ -109,7 +120,7 @@ def main() -> int:
     load = os.getloadavg()
     print(
         f"\nvoxel clay: {voxel_s * 1000:.1f} ms/pinch ({1 / voxel_s:.1f} pinches/s); "
-        f"MPM compile {compile_s:.1f} s"
+        f"MPM ({args.backend}, {args.device}) compile and warm-up {compile_s:.1f} s"
     )
     print(
         f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
@@ -143,7 +154,14 @@ def main() -> int:
 
         atomic_write_json(
             args.json,
-            {"voxel_seconds_per_pinch": voxel_s, "compile_s": compile_s, "rows": rows, "load": load},
+            {
+                "backend": args.backend,
+                "device": args.device,
+                "voxel_seconds_per_pinch": voxel_s,
+                "compile_s": compile_s,
+                "rows": rows,
+                "load": load,
+            },
         )
     return 0
 

@@ -1,4 +1,4 @@
-"""The MPM clay (pinchbot.sim.mpm) and the voxel-vs-MPM comparison (pinchbot sim compare).
+"""The own MPM clay (pinchbot.sim.mpm, `--backend own`) and the voxel-vs-MPM comparison (sim compare).
 
 Coarse resolutions (8 mm grid) and a faster finger (mach 0.1) keep these CI-sized; the figures at
 finer resolutions are benchmarks/bench_mpm.py's.
@@ -69,6 +69,7 @@ def test_sim_compare_runs_one_pinch_end_to_end_and_calibrate_refuses_a_set_witho
 ):
     out = tmp_path / "cmp"
     args = ["sim", "compare", "--out", str(out), "--cases", "quick", "--cell-mm", "8", "--mach", "0.1"]
+    args += ["--backend", "own"]
     assert main(args + ["--dense", "4096"]) == 0
     report = json.loads((out / "compare.json").read_text())
     (row,) = report["cases"]

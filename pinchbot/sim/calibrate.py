@@ -95,6 +95,7 @@ def calibrate_push(report: dict, clouds_path, grid=PUSH_GRID) -> dict:
         "held_out": held_out,
         "held_out_improves": fitted["test_cd_dense_mm"] < default["test_cd_dense_mm"],
         "mpm_cell_mm": report["mpm_cell_mm"],
+        "mpm_backend": report.get("mpm_backend", "own"),
     }
 
 
@@ -102,7 +103,7 @@ def format_table(result: dict) -> str:
     """The grid and the held-out before/after table (markdown)."""
     lines = [
         f"{result['parameter']}: default {result['default']}, fitted {result['fitted']} "
-        f"(MPM at {result['mpm_cell_mm']:.1f} mm); dense CD to MPM [mm]",
+        f"(MPM {result['mpm_backend']} at {result['mpm_cell_mm']:.1f} mm); dense CD to MPM [mm]",
         "",
         "| max_push_cells | train dense CD | test dense CD | train CD (2048) | test CD (2048) | voxel s |",
         "|---|---|---|---|---|---|",

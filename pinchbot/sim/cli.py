@@ -112,7 +112,8 @@ def register(sub) -> None:
         "short sequence (its first 3 pinches) in the voxel clay and in the MPM clay (docs/mpm.md); report "
         "CD / EMD between their results, wall thickness and height changes and volume, per case and "
         "summarised (compare.json), cross-sections side by side (compare.png) and the clouds (clouds.npz, "
-        "read by `pinchbot sim calibrate`). MPM is slow on CPU: about a minute per pinch at 5 mm.",
+        "read by `pinchbot sim calibrate`). MPM is slow on CPU: minutes per pinch at 5 mm; Warp compiles "
+        "the newton backend's kernels on first use (minutes, cached in ~/.cache/warp).",
     )
     c.add_argument("--out", required=True, help="output folder")
     c.add_argument(
@@ -121,12 +122,21 @@ def register(sub) -> None:
         default="all",
         help="which cases (default all)",
     )
+    c.add_argument(
+        "--backend",
+        choices=("newton", "own"),
+        default="newton",
+        help="MPM engine: newton (NVIDIA Newton's implicit MPM, the [mpm] extra; default) or own (the "
+        "package's explicit MLS-MPM, the reference implementation)",
+    )
+    c.add_argument("--device", default="cpu", help="newton backend: Warp device, cpu or cuda (default cpu)")
     c.add_argument("--cell-mm", type=float, default=5.0, help="MPM grid spacing in mm (2-10, default 5)")
     c.add_argument(
         "--mach",
         type=float,
         default=0.03,
-        help="finger speed / wave speed (default 0.03, quasi-static; larger is faster and less accurate)",
+        help="own backend: finger speed / wave speed (default 0.03, quasi-static; larger is faster and less "
+        "accurate)",
     )
     c.add_argument("--height-cm", type=float, default=6.0, help="cylinder height in cm (default 6)")
     c.add_argument("--dense", type=int, default=8192, help="dense sample size for CD (default 8192)")
@@ -225,22 +235,33 @@ COMPARE_MARKER = ("compare.json", {"format": "pinchbot-mpm-compare"})
 def _compare(args) -> int:
     from pinchbot.sim.compare import compare, comparison_figure, default_cases, save_results
     from pinchbot.sim.mpm import MPMConfig
+    from pinchbot.sim.mpm_newton import NewtonMPMConfig, import_newton
     from pinchbot.utils.io import atomic_write_json, prepare_output
 
     if args.dense < 1:
         raise ValueError(f"--dense must be >= 1, got {args.dense}")
+    if args.backend == "own":
+        if args.device != "cpu":
+            raise ValueError(f"--device {args.device}: the own backend's kernels run on the CPU only")
+        config = MPMConfig(cell_m=args.cell_mm / 1000, mach=args.mach)
+    else:
+        try:
+            import_newton()
+        except ImportError as e:  # the [mpm] extra: one sentence naming it
+            raise ValueError(str(e)) from None
+        config = NewtonMPMConfig(cell_m=args.cell_mm / 1000, device=args.device)
     out = Path(args.out)
     prepare_output(out, overwrite=args.overwrite, marker=COMPARE_MARKER)
-    config = MPMConfig(cell_m=args.cell_mm / 1000, mach=args.mach)
     cases = default_cases(args.cases, args.height_cm / 100, args.seed)
     report, results = compare(cases, config, n_dense=args.dense, seed=args.seed)
     out.mkdir(parents=True, exist_ok=True)
     save_results(results, out / "clouds.npz")
-    comparison_figure(results, out / "compare.png")
+    comparison_figure(results, out / "compare.png", ("voxel clay", f"MPM ({report['mpm_backend']})"))
     atomic_write_json(out / "compare.json", report)
     s = report["summary"]
     print(
-        f"{len(cases)} cases, MPM {report['mpm_cell_mm']:.1f} mm vs voxel {report['voxel_cell_mm']:.1f} mm: "
+        f"{len(cases)} cases, MPM ({report['mpm_backend']}) {report['mpm_cell_mm']:.1f} mm vs voxel "
+        f"{report['voxel_cell_mm']:.1f} mm: "
         f"CD {s['cd_mm_mean']:.2f} mm mean ({s['cd_mm_max']:.2f} max), EMD {s['emd_mm_mean']:.2f} mm, "
         f"dense CD {s['cd_dense_mm_mean']:.2f} mm; "
         f"MPM volume change <= {s['mpm_volume_change_pct_max']:.2f} %; voxel {s['speedup']:.0f}x faster"

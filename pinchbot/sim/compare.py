@@ -22,6 +22,7 @@ from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm, emd_mm
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.sim.gripper import ToolPose
 from pinchbot.sim.mpm import MPMClay, MPMConfig
+from pinchbot.sim.mpm_newton import NewtonMPMClay, NewtonMPMConfig
 from pinchbot.sim.world import ClayWorld, SimConfig, clip_to_workspace
 from pinchbot.utils.io import atomic_save_figure, atomic_write_bytes
 
@@ -116,9 +117,20 @@ def run_voxel(case: Case, sim: SimConfig | None = None, n_points=2048, n_dense=8
     return {"before": before, "after": after, "seconds": seconds}
 
 
+def backend_name(config: MPMConfig) -> str:
+    """``newton`` (Newton's implicit MPM, ``NewtonMPMConfig``) or ``own`` (the package's MLS-MPM)."""
+    return "newton" if isinstance(config, NewtonMPMConfig) else "own"
+
+
+def make_mpm_clay(config: MPMConfig | None = None, seed: int = 0) -> MPMClay:
+    """The MPM clay of ``config``'s backend (default: Newton's, which needs the ``[mpm]`` extra)."""
+    config = NewtonMPMConfig() if config is None else config
+    return NewtonMPMClay(config, seed) if isinstance(config, NewtonMPMConfig) else MPMClay(config, seed)
+
+
 def run_mpm(case: Case, config: MPMConfig | None = None, n_points=2048, n_dense=8192, seed=0) -> dict:
-    """The case in the MPM clay -> as ``run_voxel``, plus the substeps it took."""
-    m = MPMClay(config or MPMConfig(), seed=seed)
+    """The case in the MPM clay of ``config``'s backend -> as ``run_voxel``, plus the substeps it took."""
+    m = make_mpm_clay(config, seed)
     m.reset(case.height_m)
     last = case.actions[-1]
     before = _state(m, *m.occupancy(), last, n_points, n_dense, seed)
@@ -172,7 +184,7 @@ def summarise(rows: list[dict]) -> dict:
 
 def compare(cases, mpm_config=None, sim_config=None, n_points=2048, n_dense=8192, seed=0, log=print):
     """Run every case in both backends -> (report dict, per-case results for the figure)."""
-    mpm_config = mpm_config or MPMConfig()
+    mpm_config = mpm_config or NewtonMPMConfig()
     sim_config = sim_config or replace(mpm_config.sim)
     rows, results = [], []
     for case in cases:
@@ -189,6 +201,7 @@ def compare(cases, mpm_config=None, sim_config=None, n_points=2048, n_dense=8192
         )
     report = {
         "format": "pinchbot-mpm-compare",
+        "mpm_backend": backend_name(mpm_config),
         "mpm_cell_mm": 1000 * mpm_config.cell_m,
         "voxel_cell_mm": 1000 * sim_config.cell_m,
         "n_points": n_points,

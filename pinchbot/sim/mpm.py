@@ -148,9 +148,13 @@ class MPMClay:
     def n_particles(self) -> int:
         return 0 if self.x is None else len(self.x)
 
+    def particle_volumes_m3(self) -> np.ndarray:
+        """The particles' current volumes V0 det F (N,) [m^3]."""
+        return self.vol0 * np.linalg.det(self.F)
+
     def volume_m3(self) -> float:
-        """The continuum's volume: sum of the particles' current volumes V0 det F [m^3]."""
-        return float(np.sum(self.vol0 * np.linalg.det(self.F)))
+        """The continuum's volume: sum of the particles' current volumes [m^3]."""
+        return float(np.sum(self.particle_volumes_m3()))
 
     def occupancy(self) -> tuple[np.ndarray, np.ndarray, float]:
         """(occupancy grid, origin (3,) [m], cell [m]) of the particles' volumes on cells of the
@@ -162,7 +166,7 @@ class MPMClay:
             [STAGE_CENTER_XY_M[0] - c.half_extent_m, STAGE_CENTER_XY_M[1] - c.half_extent_m, STAGE_TOP_Z_M]
         )
         occ = np.zeros((n_xy, n_xy, n_z))
-        weight = self.vol0 * np.linalg.det(self.F) / h**3
+        weight = self.particle_volumes_m3() / h**3
         K.splat_occupancy(occ, self.x, weight, origin, h)
         return occ.astype(np.float32), origin, h
 
