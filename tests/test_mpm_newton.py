@@ -16,6 +16,7 @@ import pytest
 from pinchbot.cli import main
 from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm
 from pinchbot.sim.gripper import GripperConfig
+from pinchbot.sim.mpm import MPMClay, MPMConfig
 from pinchbot.sim.mpm_newton import NewtonMPMClay, NewtonMPMConfig, finger_mesh
 
 needs_newton = pytest.mark.skipif(
@@ -55,6 +56,10 @@ def test_newton_clay_at_rest_keeps_its_shape_and_sinks_less_than_half_a_cell_int
     m = NewtonMPMClay(NewtonMPMConfig(**COARSE))
     m.reset(0.06)
     x0, v0 = m.x.copy(), m.volume_m3()
+    lattice = MPMClay(MPMConfig(**COARSE))
+    lattice.reset(0.06)  # the same particles before Newton let them settle
+    sink = lattice.x - x0
+    assert 0 <= sink[:, 2].mean() < 0.5 * COARSE["cell_m"] and np.abs(sink - sink.mean(0)).max() < 3e-4
     for _ in range(10):
         m._step()
     m._read_back()

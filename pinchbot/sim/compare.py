@@ -1,5 +1,9 @@
 """The voxel clay against the MPM continuum: the same pinches in both, their results compared.
 
+The MPM backend follows the config's type: ``NewtonMPMConfig`` runs NVIDIA Newton's implicit MPM
+(``pinchbot.sim.mpm_newton``, the default, the ``[mpm]`` extra), ``MPMConfig`` the package's own
+MLS-MPM (``pinchbot.sim.mpm``); both are read out the same way (docs/mpm.md).
+
 A case is an initial cylinder height and a few physical actions ``[x, y, z, Rx, Ry, Rz, d]`` (m,
 deg): single pinches (the first pinch of a demonstration, varied in d, Rx, z and position) and short
 sequences (the first pinches of a demonstration, replayed open loop). Per case and backend: the final
