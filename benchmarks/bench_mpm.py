@@ -110,7 +110,7 @@ def main() -> int:
             rows[-1][f"cd_dense_to_voxel_push{push}_mm"] = chamfer_mm(clouds[cell], push_dense[push])
         print(
             f"MPM {1000 * cell:.1f} mm: {m.n_particles} particles, {info['substeps']} substeps, "
-            f"{seconds:.1f} s/pinch ({info['substeps'] / seconds:.0f} substeps/s), "
+            f"{seconds:.1f} s/pinch ({info['substeps'] / seconds:.3g} substeps/s), "
             f"dense CD to voxel {rows[-1]['cd_dense_to_voxel_mm']:.2f} mm",
             flush=True,
         )
@@ -134,7 +134,7 @@ def main() -> int:
     for r in rows:
         print(
             f"| {r['cell_mm']:.1f} | {r['particles']} | {r['substeps']} | {r['seconds_per_pinch']:.1f} | "
-            f"{r['substeps_per_s']:.0f} | {r['cd_dense_to_voxel_mm']:.2f} | "
+            f"{r['substeps_per_s']:.3g} | {r['cd_dense_to_voxel_mm']:.2f} | "
             f"{r['cd_dense_to_finest_mpm_mm']:.2f} | {r['speedup_voxel']:.0f} |"
         )
     for push in pushes:

@@ -136,7 +136,7 @@ class NewtonMPMClay(MPMClay):
         config = config or NewtonMPMConfig()
         if not isinstance(config, NewtonMPMConfig):
             raise ValueError("NewtonMPMClay needs a NewtonMPMConfig")
-        self._newton, self._wp, self._solver_cls = import_newton()
+        self._newton, _, self._solver_cls = import_newton()
         super().__init__(config, seed)
         self._solver = None
 
