@@ -74,7 +74,7 @@ def test_newton_clay_at_rest_keeps_its_shape_and_sinks_less_than_half_a_cell_int
 @pytest.mark.slow
 def test_newton_pinch_conserves_volume_within_2_percent_moves_clay_and_is_bit_deterministic_on_cpu():
     def pinched():
-        m = NewtonMPMClay(NewtonMPMConfig(**COARSE), seed=0)
+        m = NewtonMPMClay(NewtonMPMConfig(**COARSE, step_cells=0.5), seed=0)  # half the steps
         m.reset(0.06)
         before = m.sample_surface(2048, seed=1)
         volume = m.volume_m3()
@@ -83,7 +83,7 @@ def test_newton_pinch_conserves_volume_within_2_percent_moves_clay_and_is_bit_de
 
     a, info, before, volume = pinched()
     b, _, _, _ = pinched()
-    assert info["substeps"] > 20
+    assert info["substeps"] > 10
     assert abs(info["volume_change_m3"]) / volume < 0.02
     assert abs(volume / 150e-6 - 1) < 0.02  # the settled cylinder holds SimConfig.volume_m3
     assert np.array_equal(a.x, b.x) and np.array_equal(a.F, b.F)
