@@ -1,4 +1,8 @@
-"""MPMClay: the continuum-mechanics cross-check of the voxel clay (docs/mpm.md).
+"""MPMClay: the continuum-mechanics cross-check of the voxel clay, own backend (docs/mpm.md).
+
+The package's explicit MLS-MPM (``pinchbot sim compare --backend own``), kept next to Newton's
+implicit MPM (``pinchbot.sim.mpm_newton``, the default backend, which subclasses this class for its
+cylinder, actions and readout) as a second, independent implementation of the same material.
 
 An elastoplastic continuum (von Mises, Hencky strain; MLS-MPM, ``pinchbot.sim.mpm_kernels``) in the
 voxel world's setting: the same cylinder (``SimConfig.volume_m3``, height 5-8 cm, centred on the
