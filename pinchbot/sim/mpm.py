@@ -205,10 +205,7 @@ class MPMClay:
         travel = max(g.open_m - d, 0.0) / 2
         vel = np.stack([pose.closing_axis, -pose.closing_axis]) * speed
         self._move(pose, pose.position_m, np.zeros(3), g.open_m, -2.0, travel, vel)
-        # Release (no adhesion) and settle.
-        self._run(
-            int(np.ceil(c.relax_s / c.dt_s)), False, pose.rotation, pose.position_m, np.zeros(3), d, 0.0, vel
-        )
+        self._release(pose, d, vel)
         self.n_pinches += 1
         volume = self.volume_m3()
         return {
@@ -220,6 +217,12 @@ class MPMClay:
         }
 
     # -------------------------------------------------------------- internals
+    def _release(self, pose, d, vel) -> None:
+        """Open and retract: the fingers leave the clay (no adhesion) and it settles for relax_s."""
+        c = self.config
+        n = int(np.ceil(c.relax_s / c.dt_s))
+        self._run(n, False, pose.rotation, pose.position_m, np.zeros(3), d, 0.0, vel)
+
     def _move(self, pose, tcp0, tcp_dir, gap0, gap_rate, travel_m, vel) -> None:
         """Move the fingers ``travel_m`` [m] (each) from TCP ``tcp0`` / opening ``gap0``: the TCP moves
         along ``tcp_dir`` and the opening changes ``gap_rate`` times as fast; free travel is skipped."""

@@ -33,9 +33,8 @@ from scipy.spatial.transform import Rotation
 from pinchbot.config import check
 from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
 from pinchbot.sim import mpm_kernels as K
-from pinchbot.sim.gripper import GripperConfig, ToolPose
+from pinchbot.sim.gripper import GripperConfig
 from pinchbot.sim.mpm import MPMClay, MPMConfig
-from pinchbot.sim.world import clip_to_workspace
 
 STAGE_FRICTION = 10.0  # Coulomb coefficient of the stage: clay does not slide on the bat
 PARKED_M = 1.0  # fingers not in use wait this far above the stage (out of the grid)
@@ -229,34 +228,14 @@ class NewtonMPMClay(MPMClay):
         """The particles' current volumes V0 det(Fe) Jp (N,) [m^3] (Fe elastic, Jp plastic)."""
         return self.vol0 * np.linalg.det(self.F) * self._jp
 
-    # ----------------------------------------------------------------- action
-    def pinch(self, action) -> dict:
-        """One pinch of the physical action ``[x, y, z, Rx, Ry, Rz, d(, gamma)]`` (m, deg), as
-        ``MPMClay.pinch``: approach, close to ``d``, release, settle."""
-        if self.x is None:
-            raise RuntimeError("call reset() before pinch()")
-        a, clipped = clip_to_workspace(action)
-        c, g = self.config, self.config.sim.gripper
-        pose = ToolPose.from_action(a[:7])
-        d = float(a[6])
-        volume_before = self.volume_m3()
-        n0 = self.n_substeps
-        start = pose.position_m - g.approach_m * pose.approach_axis
-        self._move(pose, start, pose.approach_axis, g.open_m, 0.0, g.approach_m)
-        self._move(pose, pose.position_m, np.zeros(3), g.open_m, -2.0, max(g.open_m - d, 0.0) / 2)
+    # ------------------------------------------------------------------ steps
+    # ``MPMClay.pinch`` drives the pinch (approach, close, release) through ``_move`` and ``_release``.
+    def _release(self, pose, d, vel) -> None:
+        """Open and retract: the fingers leave (no adhesion) and the clay settles for relax_s."""
         self._park()
-        for _ in range(int(np.ceil(c.relax_s / c.dt_s))):
+        for _ in range(int(np.ceil(self.config.relax_s / self.config.dt_s))):
             self._step()
         self._read_back()
-        self.n_pinches += 1
-        volume = self.volume_m3()
-        return {
-            "clipped": bool(clipped),
-            "executed_action": a,
-            "substeps": self.n_substeps - n0,
-            "volume_m3": volume,
-            "volume_change_m3": volume - volume_before,
-        }
 
     def _finger_poses(self, pose, tcp, gap, tcp_vel, gap_rate) -> tuple[np.ndarray, np.ndarray]:
         """Body transforms (2, 7: position, quaternion xyzw) and spatial velocities (2, 6: linear,
@@ -270,9 +249,10 @@ class NewtonMPMClay(MPMClay):
             qd[f, :3] = tcp_vel + side * 0.5 * gap_rate * y
         return q, qd
 
-    def _move(self, pose, tcp0, tcp_dir, gap0, gap_rate, travel_m) -> None:
+    def _move(self, pose, tcp0, tcp_dir, gap0, gap_rate, travel_m, vel=None) -> None:
         """Move the fingers ``travel_m`` [m] (each) from TCP ``tcp0`` / opening ``gap0``: the TCP moves
-        along ``tcp_dir`` and the opening changes ``gap_rate`` times as fast; free travel is skipped."""
+        along ``tcp_dir`` and the opening changes ``gap_rate`` times as fast, at ``speed_m_s`` (``vel``,
+        the own backend's finger velocities, is not used); free travel is skipped."""
         c = self.config
         step = c.speed_m_s * c.dt_s
         geom = self._geom
