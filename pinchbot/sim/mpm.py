@@ -1,4 +1,8 @@
-"""MPMClay: the continuum-mechanics cross-check of the voxel clay (docs/mpm.md).
+"""MPMClay: the continuum-mechanics cross-check of the voxel clay, own backend (docs/mpm.md).
+
+The package's explicit MLS-MPM (``pinchbot sim compare --backend own``), kept next to Newton's
+implicit MPM (``pinchbot.sim.mpm_newton``, the default backend, which subclasses this class for its
+cylinder, actions and readout) as a second, independent implementation of the same material.
 
 An elastoplastic continuum (von Mises, Hencky strain; MLS-MPM, ``pinchbot.sim.mpm_kernels``) in the
 voxel world's setting: the same cylinder (``SimConfig.volume_m3``, height 5-8 cm, centred on the
@@ -148,9 +152,13 @@ class MPMClay:
     def n_particles(self) -> int:
         return 0 if self.x is None else len(self.x)
 
+    def particle_volumes_m3(self) -> np.ndarray:
+        """The particles' current volumes V0 det F (N,) [m^3]."""
+        return self.vol0 * np.linalg.det(self.F)
+
     def volume_m3(self) -> float:
-        """The continuum's volume: sum of the particles' current volumes V0 det F [m^3]."""
-        return float(np.sum(self.vol0 * np.linalg.det(self.F)))
+        """The continuum's volume: sum of the particles' current volumes [m^3]."""
+        return float(np.sum(self.particle_volumes_m3()))
 
     def occupancy(self) -> tuple[np.ndarray, np.ndarray, float]:
         """(occupancy grid, origin (3,) [m], cell [m]) of the particles' volumes on cells of the
@@ -162,7 +170,7 @@ class MPMClay:
             [STAGE_CENTER_XY_M[0] - c.half_extent_m, STAGE_CENTER_XY_M[1] - c.half_extent_m, STAGE_TOP_Z_M]
         )
         occ = np.zeros((n_xy, n_xy, n_z))
-        weight = self.vol0 * np.linalg.det(self.F) / h**3
+        weight = self.particle_volumes_m3() / h**3
         K.splat_occupancy(occ, self.x, weight, origin, h)
         return occ.astype(np.float32), origin, h
 
@@ -197,10 +205,7 @@ class MPMClay:
         travel = max(g.open_m - d, 0.0) / 2
         vel = np.stack([pose.closing_axis, -pose.closing_axis]) * speed
         self._move(pose, pose.position_m, np.zeros(3), g.open_m, -2.0, travel, vel)
-        # Release (no adhesion) and settle.
-        self._run(
-            int(np.ceil(c.relax_s / c.dt_s)), False, pose.rotation, pose.position_m, np.zeros(3), d, 0.0, vel
-        )
+        self._release(pose, d, vel)
         self.n_pinches += 1
         volume = self.volume_m3()
         return {
@@ -212,6 +217,12 @@ class MPMClay:
         }
 
     # -------------------------------------------------------------- internals
+    def _release(self, pose, d, vel) -> None:
+        """Open and retract: the fingers leave the clay (no adhesion) and it settles for relax_s."""
+        c = self.config
+        n = int(np.ceil(c.relax_s / c.dt_s))
+        self._run(n, False, pose.rotation, pose.position_m, np.zeros(3), d, 0.0, vel)
+
     def _move(self, pose, tcp0, tcp_dir, gap0, gap_rate, travel_m, vel) -> None:
         """Move the fingers ``travel_m`` [m] (each) from TCP ``tcp0`` / opening ``gap0``: the TCP moves
         along ``tcp_dir`` and the opening changes ``gap_rate`` times as fast; free travel is skipped."""
