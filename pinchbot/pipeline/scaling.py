@@ -126,6 +126,7 @@ def plot_scaling(folder: Path, rows: list, budget: str) -> Path:
         ax.errorbar(n, mean, yerr=np.nan_to_num(std), marker="o", capsize=3)
         ax.set_xscale("log")
         ax.set_xticks(n, [str(int(v)) for v in n])
+        ax.minorticks_off()  # (log axis: no 3x10^1-style labels between the N)
         ax.set_xlabel("# demonstrations")
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3)
