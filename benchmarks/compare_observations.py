@@ -17,7 +17,8 @@ goal demonstrations' final states), and both CDs are measured to them. Each stag
 so an interrupted run resumes; ``--oracle-from DEMO_DIR`` copies a finished ``pinchbot demo``
 folder (only read) as the oracle side, so only the camera side is computed.
 
-Run: .venv/bin/python benchmarks/compare_observations.py --out compare_out [--oracle-from demo_out]
+Run: .venv/bin/python benchmarks/compare_observations.py --out compare_out [--oracle-from DEMO_DIR]
+(DEMO_DIR: a finished `pinchbot demo --observation oracle --out DEMO_DIR`; the demo's default is cameras)
 
 Measured (2026-12-15, shared 2-core machine at load 8-12, OMP_NUM_THREADS=1, nice 5, oracle side
 from a finished demo of main): observing the 20 demonstrations 12.4 min (2 workers), training
@@ -41,6 +42,12 @@ def reuse_demo(src: Path, oracle_dir: Path, cameras_dir: Path) -> None:
     encoder and goals, so only the camera side is computed."""
     if not (src / "runs").is_dir() or not (src / "data" / "demos.zarr").is_dir():
         raise FileNotFoundError(f"{src} is not a finished demo folder (no runs/ or data/demos.zarr)")
+    seen = (src / "observation.txt").read_text().strip() if (src / "observation.txt").exists() else "oracle"
+    if seen != "oracle":
+        raise ValueError(
+            f"{src} is a demo on {seen} observations; the oracle side needs a "
+            "`pinchbot demo --observation oracle` folder"
+        )
     for name in ("data", "pretrain", "runs", "evals", "goals"):
         if (src / name).exists() and not (oracle_dir / name).exists():
             shutil.copytree(src / name, oracle_dir / name)
