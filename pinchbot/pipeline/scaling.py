@@ -10,9 +10,10 @@ from 5.5/6.5/7.5 cm cylinders. ``DIR/tables/scaling.md|csv`` and ``DIR/figures/s
 CD, diameter error, self-stop rate and # actions against N, each as the mean and the standard
 deviation over the episodes (for the self-stop rate, of the 0/1 stops).
 
-The demo's own folder is the N = 20 case of the ``cpu`` budget (same collection, recipe and
-encoder): copy its ``data``, ``pretrain`` and ``runs`` into ``DIR/n0020`` (pretrain into ``DIR``) to
-reuse its policy. Each step is cached and resumable like the other experiments.
+A ``pinchbot demo --observation oracle`` folder is the N = 20 case of the ``cpu`` budget (same
+collection, recipe and encoder; the default demo sees the cameras and is not): copy its ``data``,
+``runs`` and ``observation.txt`` into ``DIR/n0020`` (``pretrain`` and ``goals`` into ``DIR``) to reuse
+its policy; a camera folder is then refused (one observation mode per folder). Each step is cached and resumable like the other experiments.
 """
 
 from __future__ import annotations
