@@ -13,7 +13,8 @@ deviation over the episodes (for the self-stop rate, of the 0/1 stops).
 A ``pinchbot demo --observation oracle`` folder is the N = 20 case of the ``cpu`` budget (same
 collection, recipe and encoder; the default demo sees the cameras and is not): copy its ``data``,
 ``runs`` and ``observation.txt`` into ``DIR/n0020`` (``pretrain`` and ``goals`` into ``DIR``) to reuse
-its policy; a camera folder is then refused (one observation mode per folder). Each step is cached and resumable like the other experiments.
+its policy; a camera folder is then refused (one observation mode per folder). Each step is cached
+and resumable like the other experiments.
 """
 
 from __future__ import annotations
