@@ -39,6 +39,9 @@ OBSERVATION_POSITION_M = (0.625, 0.0, 0.325)
 # 7-12 cm diameter. The demonstrations, the pre-training corpus and the evaluation goals draw from these.
 CYLINDER_HEIGHT_RANGE_M = (0.05, 0.08)
 BOWL_DIAMETER_RANGE_M = (0.07, 0.12)
+# The evaluation's initial cylinders: run r of a goal starts from EVAL_HEIGHTS_M[r % 3] (the paper's
+# 3 runs per goal, here from 3 heights spread over the range).
+EVAL_HEIGHTS_M = (0.055, 0.065, 0.075)
 
 # Executable Rz window of the Franka wrist (wrist joint = 45 deg - Rz, limit ~ +-162 deg).
 RZ_WINDOW_DEG = (-117.0, 207.0)

@@ -34,7 +34,7 @@ from pinchbot.eval import eval_dir as ed
 from pinchbot.eval.goals import EVAL_SEED_BASE, GoalSpec, goal_episode, goal_specs
 from pinchbot.eval.sources import DEMONSTRATOR, episode_source
 from pinchbot.eval.tables import write_eval_summary
-from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M
+from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M, EVAL_HEIGHTS_M
 from pinchbot.metrics import compare_clouds
 from pinchbot.perception.rig import load_rig
 from pinchbot.sim.env import OBSERVATIONS, PinchPotEnv
@@ -63,7 +63,7 @@ class EvalConfig:
 
     goals_cm: tuple = (8.0, 10.0, 12.0)
     runs: int = 3
-    heights_m: tuple = (0.055, 0.065, 0.075)
+    heights_m: tuple = EVAL_HEIGHTS_M
     workers: int = 1
     seed_base: int = EVAL_SEED_BASE
     device: str = "cpu"

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pinchbot.config import read_yaml_source
+from pinchbot.frames import EVAL_HEIGHTS_M
 
 ENCODER_LABELS = {"pointbert": "PointBERT", "pointnet": "DP3 PointNet"}
 ENCODERS = ("pointbert", "pointnet")
@@ -40,7 +41,7 @@ class Budget:
     pretrain_overrides: tuple = ()
     runs: int = 2
     goals_cm: tuple = (8.0, 10.0, 12.0)
-    heights_m: tuple = (0.055, 0.065, 0.075)
+    heights_m: tuple = EVAL_HEIGHTS_M
     max_actions: int = 60
     workers: int = 2
     device: str = "cpu"

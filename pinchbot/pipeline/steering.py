@@ -25,12 +25,12 @@ from pinchbot.eval.goals import GoalSpec, goal_seed
 from pinchbot.eval.runner import EvalConfig, make_env, run_episode
 from pinchbot.eval.sources import PolicySource
 from pinchbot.eval.stats import mean_std_n, paired_test
+from pinchbot.frames import EVAL_HEIGHTS_M
 from pinchbot.metrics import SAMPLING_FLOOR_MM
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 SAMPLING_FLOOR_CD_MM = SAMPLING_FLOOR_MM["cd"]  # docs/conventions.md [metrics]
-HEIGHTS_M = (0.055, 0.065, 0.075)
 
 
 def goal_episode_extrapolated(spec: GoalSpec, cache_dir: Path) -> Episode:
@@ -56,7 +56,7 @@ def compare_steering(
     out_dir,
     goals_cm=(6.0,),
     runs: int = 9,
-    heights_m=HEIGHTS_M,
+    heights_m=EVAL_HEIGHTS_M,
     rollout: RolloutConfig | None = None,
     progress=print,
 ) -> dict:
