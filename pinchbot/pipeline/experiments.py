@@ -117,10 +117,14 @@ class Experiment:
         write_episodes(path, eps)
         return path
 
-    def pretrained_encoder(self, encoder: str) -> Path:
-
+    def _encoder_dir(self, encoder: str) -> tuple[Path, bool]:
+        """(the pre-trained encoder's folder, whether its pre-training finished)."""
         out = self.shared / "pretrain" / encoder
-        if (out / "encoder.safetensors").exists() and (out / "metrics.json").exists():
+        return out, (out / "encoder.safetensors").exists() and (out / "metrics.json").exists()
+
+    def pretrained_encoder(self, encoder: str) -> Path:
+        out, done = self._encoder_dir(encoder)
+        if done:
             return out
         self.say(f"pre-training {encoder} ({self.budget.pretrain_steps} steps)")
         cfg = PretrainConfig(
@@ -132,17 +136,24 @@ class Experiment:
         pretrain(cfg, out, resume=True, progress=True)
         return out
 
-    def policy(self, v: Variant) -> Path:
-
+    def _run(self, v: Variant) -> tuple[Path, dict | None]:
+        """(the variant's run folder, its run.json or None)."""
         run = self.out / "runs" / v.name
-        info = read_run_info(run) if run.exists() else None
+        return run, read_run_info(run) if run.exists() else None
+
+    def train_config(self, v: Variant, pretrained: Path | None = None) -> TrainConfig:
+        """The variant's training config under this budget (``pretrained``: the encoder to start from)."""
+        overrides = list(self.budget.train_overrides) + variant_overrides(v, self.budget)
+        if pretrained is not None:
+            overrides.append(f"policy.pretrained={pretrained}")
+        return load_config(TrainConfig, self.budget.train_preset, overrides)
+
+    def policy(self, v: Variant) -> Path:
+        run, info = self._run(v)
         if info and info.get("finished"):
             return run
-        overrides = list(self.budget.train_overrides) + variant_overrides(v, self.budget)
-        if v.pretrained:
-            overrides.append(f"policy.pretrained={self.pretrained_encoder(v.encoder)}")
+        cfg = self.train_config(v, self.pretrained_encoder(v.encoder) if v.pretrained else None)
         data = self.demos()
-        cfg = load_config(TrainConfig, self.budget.train_preset, overrides)
         self.say(f"training {v.name}")
         train_policy(cfg, data, run, resume=True, progress=True)
         return run
@@ -151,7 +162,7 @@ class Experiment:
     def evaluation(self, v: Variant, projection: bool = True, goals_cm=None) -> Path:
         run = self.policy(v)
         b = self.budget
-        eval_dir = self.out / "evals" / (v.name + ("" if projection else "-noproj"))
+        eval_dir = self._eval_dir(v, projection)
         cfg = EvalConfig(
             goals_cm=tuple(goals_cm or b.goals_cm),
             runs=b.runs,
@@ -163,6 +174,9 @@ class Experiment:
         self.say(f"evaluating {eval_dir.name}")
         evaluate(run, eval_dir, cfg, cache_dir=self.shared / "goals")
         return eval_dir
+
+    def _eval_dir(self, v: Variant, projection: bool) -> Path:
+        return self.out / "evals" / (v.name + ("" if projection else "-noproj"))
 
     def rows(self, spec: list, goals_cm=None) -> list[TableRow]:
         """Evaluate (training what is missing) every row of a table spec (see :func:`table1_spec`)."""
@@ -199,28 +213,24 @@ class Experiment:
             item(f"collect {b.n_demos} demonstrations", b.n_demos * DEMONSTRATION_S)
         encoders = {v.encoder for _, v, _ in spec if v.pretrained}
         for enc in sorted(encoders):
-            if not (self.shared / "pretrain" / enc / "metrics.json").exists():
+            if not self._encoder_dir(enc)[1]:
                 item(
                     f"pre-train {enc} ({b.pretrain_steps} steps)",
                     b.pretrain_steps / CPU_TRAIN_STEPS_PER_S[enc],
                 )
         for v in dict.fromkeys(v for _, v, _ in spec):
-            run = self.out / "runs" / v.name
-            info = read_run_info(run) if run.exists() else None
+            _, info = self._run(v)
             if info and info.get("finished"):
                 continue
-            tc = load_config(
-                TrainConfig, b.train_preset, list(b.train_overrides) + variant_overrides(v, b)
-            ).train
+            tc = self.train_config(v).train
             if tc.epochs is not None:
                 lines.append(f"train {v.name}: train.epochs={tc.epochs}")
                 continue
             left = tc.steps - int(info.get("step", 0) if info else 0)
             item(f"train {v.name}: {left} steps", left / CPU_TRAIN_STEPS_PER_S[v.encoder])
         specs = goal_specs(goals, b.runs, b.heights_m)
-        rows = [(v.name + ("" if proj else "-noproj"), b.max_actions) for _, v, proj in spec]
-        for name, actions in rows + [("demonstrator", None)]:
-            done = self.out / "evals" / name
+        rows = [(self._eval_dir(v, proj), b.max_actions) for _, v, proj in spec]
+        for done, actions in rows + [(self.out / "evals" / "demonstrator", None)]:
             missing = [s for s in specs if ed.read_record(ed.episode_paths(done, s.name)[0]) is None]
             if missing:
                 per = (
@@ -229,7 +239,7 @@ class Experiment:
                     else actions * CPU_EVAL_S_PER_ACTION[b.observation] / workers
                 )
                 cap = "" if actions is None else f", at most {actions} actions each"
-                item(f"evaluate {name}: {len(missing)} episodes{cap}", len(missing) * per)
+                item(f"evaluate {done.name}: {len(missing)} episodes{cap}", len(missing) * per)
         return lines, (total if measured else None)
 
     def say_plan(self, spec: list, goals_cm=None) -> None:
