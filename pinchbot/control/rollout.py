@@ -88,9 +88,12 @@ def wasted_share(steps) -> float | None:
     """Share of executed actions (step dicts or :class:`StepRecord`) whose shape change is below the
     CD sampling floor: ``shape_change_true_mm`` where recorded (the true surface behind simulated
     cameras), else ``shape_change_mm``; None if the steps record neither (older episode files)."""
-    steps = [s if isinstance(s, dict) else asdict(s) for s in steps]
-    true = [s.get("shape_change_true_mm") for s in steps]
-    changes = true if true and all(c is not None for c in true) else [s.get("shape_change_mm") for s in steps]
+
+    def recorded(name: str) -> list:
+        return [s.get(name) if isinstance(s, dict) else getattr(s, name) for s in steps]
+
+    true = recorded("shape_change_true_mm")
+    changes = true if true and all(c is not None for c in true) else recorded("shape_change_mm")
     if not changes or any(c is None for c in changes):
         return None
     return float(np.mean([c < SAMPLING_FLOOR_MM["cd"] for c in changes]))

@@ -85,7 +85,7 @@ def compare_steering(
                 folder.mkdir(parents=True, exist_ok=True)
                 rec = run_episode(env, source, spec, cfg, folder, None, goal_ep=goal_ep)
                 progress(
-                    f"{name} {spec.name}: final CD {rec['final']['cd_mm']:.2f} mm, "
+                    f"{name} {spec.name}: final CD {final_metrics(rec)['cd_mm']:.2f} mm, "
                     f"{rec['n_actions']} actions, {rec['stop_reason']}"
                 )
             records[(name, spec.diameter_cm, spec.run)] = rec
