@@ -128,7 +128,7 @@ class Normalizer:
         if self.action_frame != "polar-step":
             return self.normalize_action(chunk)
         out = self._affine(chunk, forward=True)
-        off, half = self._stats_like(chunk, "action")
+        _, half = self._stats_like(chunk, "action")
         steps = phi_steps(
             polar_angle_deg(chunk[..., 0], chunk[..., 1]), polar_angle_deg(prev[..., 0], prev[..., 1])
         )
