@@ -116,3 +116,30 @@ def test_the_plan_lists_what_is_not_cached_yet_with_an_estimate_that_shrinks_as_
     gpu = Experiment(tmp_path / "gpu", BUDGETS["paper"])
     lines, seconds = gpu.plan(spec, (10.0,))
     assert seconds is None and "train.epochs=" in lines[3] and "~" not in "".join(lines)
+
+
+def test_policies_trained_in_parallel_jobs_are_the_ones_one_process_trains_with_the_same_threads(tmp_path):
+    import os
+
+    import torch
+
+    from pinchbot.pipeline.experiments import Experiment
+    from pinchbot.policy.run_dir import load_checkpoint
+
+    spec = [row for row in table3_spec() if row[1].name.startswith("pointnet") and row[2]][:2]
+    parallel = Experiment(tmp_path / "parallel", BUDGETS["tiny"], workers=1)
+    parallel.train_missing(spec, jobs=2)
+    assert parallel._untrained(spec) == []
+    threads = max(1, (os.cpu_count() or 1) // 2)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        one = Experiment(tmp_path / "one", BUDGETS["tiny"], workers=1)
+        v = spec[1][1]  # the second (no pre-training): no encoder to share between the folders
+        one.policy(v, progress=False)
+    finally:
+        torch.set_num_threads(before)
+    a, b = (load_checkpoint(e._run(v)[0])[1] for e in (parallel, one))  # the EMA weights
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(ValueError, match="jobs must be an integer >= 1"):
+        parallel.train_missing(spec, jobs=0)

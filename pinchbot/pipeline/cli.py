@@ -59,6 +59,13 @@ def register(sub) -> None:
     x.add_argument("--workers", type=int, default=None, help="evaluation workers (default: the budget's)")
     x.add_argument("--device", default=None, help="training device (default: the budget's)")
     x.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="policies trained at a time, each in its own process with cores/JOBS torch threads "
+        "(default 1; 2 on a 2-core CPU is faster)",
+    )
+    x.add_argument(
         "--demos",
         default=None,
         help="scaling: comma-separated numbers of demonstrations (default 10,20,50); use --budget cpu",
@@ -212,6 +219,7 @@ def _experiment(args) -> int:
         observation=args.observation,
         goals_cm=goals_cm,
         heights_m=heights_m,
+        jobs=args.jobs,
     )
     for p in paths:
         print(p)

@@ -24,6 +24,7 @@ per goal); ``paper`` is the full protocol (20 demonstrations, paper-size network
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -48,6 +49,7 @@ from pinchbot.policy.train import TrainConfig, train_policy
 from pinchbot.sim.camera_episodes import observe_store
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.sim.env import OBSERVATIONS
+from pinchbot.utils.executor import LocalExecutor
 from pinchbot.utils.io import atomic_write_json
 
 # Planning figures, measured on 2 idle cores (README, "Reproducing the paper's experiments"): the
@@ -148,15 +150,43 @@ class Experiment:
             overrides.append(f"policy.pretrained={pretrained}")
         return load_config(TrainConfig, self.budget.train_preset, overrides)
 
-    def policy(self, v: Variant) -> Path:
+    def policy(self, v: Variant, progress: bool = True) -> Path:
         run, info = self._run(v)
         if info and info.get("finished"):
             return run
         cfg = self.train_config(v, self.pretrained_encoder(v.encoder) if v.pretrained else None)
         data = self.demos()
         self.say(f"training {v.name}")
-        train_policy(cfg, data, run, resume=True, progress=True)
+        train_policy(cfg, data, run, resume=True, progress=progress)
         return run
+
+    def _untrained(self, spec: list) -> list[Variant]:
+        return [v for v in dict.fromkeys(v for _, v, _ in spec) if not (self._run(v)[1] or {}).get("finished")]
+
+    def train_missing(self, spec: list, jobs: int = 1) -> None:
+        """Train the policies of these table rows that are not finished yet, ``jobs`` at a time, each in
+        its own process with ``cpu_count // jobs`` torch threads (PointBERT's first: they take
+        longest). ``jobs=1`` does nothing here: :meth:`rows` trains each policy when it needs it, in
+        this process. The demonstrations and pre-trained encoders are built first, once. A policy's
+        numbers depend on its torch thread count (the floating-point order), not on the order of jobs.
+        """
+        if not isinstance(jobs, int) or jobs < 1:
+            raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+        todo = self._untrained(spec)
+        if jobs == 1 or not todo:
+            return
+        self.demos()
+        for enc in sorted({v.encoder for v in todo if v.pretrained}):
+            self.pretrained_encoder(enc)
+        todo.sort(key=lambda v: CPU_TRAIN_STEPS_PER_S.get(v.encoder, 0.0))
+        threads = max(1, (os.cpu_count() or 1) // jobs)
+        self.say(f"training {len(todo)} policies, {jobs} at a time ({threads} torch thread(s) each)")
+        jobs_ = [(self.out, self.budget, self.shared, v) for v in todo]
+        executor = LocalExecutor(min(jobs, len(todo)))
+        for n, (i, _) in enumerate(
+            executor.map_unordered(_train_job, jobs_, initializer=_torch_threads, initargs=(threads,)), 1
+        ):
+            self.say(f"trained {todo[i].name} ({n}/{len(todo)})")
 
     # ---------------------------------------------------------------- evaluations
     def evaluation(self, v: Variant, projection: bool = True, goals_cm=None) -> Path:
@@ -263,8 +293,12 @@ def run_experiment(
     observation: str | None = None,
     goals_cm=None,
     heights_m=None,
+    jobs: int = 1,
 ) -> list[Path]:
     """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths.
+
+    jobs: policies trained at a time, each in its own process (see :meth:`Experiment.train_missing`;
+    2 on a 2-core CPU trains a table's policies in about 0.6 of the time of one at a time).
 
     observation: what the policies are trained and evaluated on ("oracle" | "cameras"; default the
     budget's): with cameras the demonstrations are observed through the simulated rig.
@@ -285,8 +319,10 @@ def run_experiment(
     tables = exp.out / "tables"
     if name in ("table1", "table2", "fig-shapes"):
         exp.say_plan(table1_spec())
+        exp.train_missing(table1_spec(), jobs)
     elif name == "table3":
         exp.say_plan(table3_spec(), ablation_goals)
+        exp.train_missing(table3_spec(), jobs)
     if name == "table1":
         rows = exp.table1_rows() + [exp.demonstrator_row()]
         paths = list(_with_budget(results_table(rows, b.goals_cm), b).write(tables))
@@ -309,6 +345,19 @@ def run_experiment(
             print(Path(p).read_text())
     _record(exp, name, time.time() - t0, paths)
     return paths
+
+
+def _torch_threads(n: int) -> None:
+    import torch
+
+    torch.set_num_threads(n)
+
+
+def _train_job(job: tuple) -> Path:
+    """One policy of :meth:`Experiment.train_missing`, in a worker process (no progress bar: the
+    workers share one terminal)."""
+    out, budget, shared, variant = job
+    return Experiment(out, budget, shared=shared).policy(variant, progress=False)
 
 
 def _minutes(seconds: float) -> str:
