@@ -80,6 +80,8 @@ def test_import_legacy_onto_its_source_and_malformed_meta_are_one_line_errors(tm
     [
         (["--diameters-cm", ","], ["--diameters-cm", "at least one number"]),
         (["--heights", " , "], ["--heights-cm"]),
+        (["--heights-cm", "6,0.07"], ["--heights-cm", "0.07", "look like metres"]),
+        (["--diameters-cm", "ten"], ["--diameters-cm", "comma-separated numbers in cm"]),
         (["--workers", "0"], ["--workers must be >= 1"]),
         (["--workers", "-2"], ["--workers must be >= 1"]),
     ],

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from pinchbot.utils.units import cm_list_to_m, numbers
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -103,26 +105,10 @@ def _metrics(args) -> int:
     return 0
 
 
-def _floats(text: str, what: str) -> list:
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise ValueError(f"{what} must be comma-separated numbers, got {text!r}") from None
-    if not values:
-        raise ValueError(f"{what} must name at least one number, got {text!r}")
-    return values
-
-
 def goal_and_height_lists(goals: str | None, heights: str | None) -> tuple[list | None, list | None]:
     """``--goals`` (cm) and ``--heights`` (cm) texts -> (goals [cm], heights [m]), None where not given."""
-    goals_cm = _floats(goals, "--goals") if goals is not None else None
-    heights_m = None
-    if heights is not None:
-        heights_cm = _floats(heights, "--heights")
-        if any(h < 1.0 for h in heights_cm):
-            raise ValueError(f"--heights {heights}: heights are in cm (5-8); these look like metres")
-        heights_m = [round(h / 100.0, 6) for h in heights_cm]
-    return goals_cm, heights_m
+    goals_cm = None if goals is None else numbers(goals, "--goals")
+    return goals_cm, cm_list_to_m(heights, "--heights")
 
 
 def eval_overrides(args) -> list[str]:

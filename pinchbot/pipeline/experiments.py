@@ -161,7 +161,9 @@ class Experiment:
         return run
 
     def _untrained(self, spec: list) -> list[Variant]:
-        return [v for v in dict.fromkeys(v for _, v, _ in spec) if not (self._run(v)[1] or {}).get("finished")]
+        return [
+            v for v in dict.fromkeys(v for _, v, _ in spec) if not (self._run(v)[1] or {}).get("finished")
+        ]
 
     def train_missing(self, spec: list, jobs: int = 1) -> None:
         """Train the policies of these table rows that are not finished yet, ``jobs`` at a time, each in

@@ -12,6 +12,7 @@ from pinchbot.robot.franka import FrankaRobot
 from pinchbot.robot.interface import RobotError
 from pinchbot.robot.sim_backend import DryRunRobot, SimRobot
 from pinchbot.robot.sources import PerceptionSource, SimOracleSource
+from pinchbot.utils.units import cm_to_m
 
 
 def build_robot(kind: str, config: str | None, overrides, rig: str | None, dry_run: bool = False):
@@ -45,9 +46,7 @@ def _build_robot(kind, config, overrides, rig, dry_run):
 
 def height_m(args) -> float:
     """``--height-cm`` in metres; a value below 1 looks like metres and is refused."""
-    if args.height_cm < 1.0:
-        raise ValueError(f"--height {args.height_cm}: heights are in cm (5-8); this looks like metres")
-    return round(args.height_cm / 100.0, 6)
+    return cm_to_m([args.height_cm], "--height-cm")[0]
 
 
 def robot_errors(fn):

@@ -5,18 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-
-def _floats_cm(text: str | None, flag: str) -> list[float] | None:
-    """``"7,9.5"`` (cm) -> [0.07, 0.095] (m); None when the flag was not given."""
-    if text is None:
-        return None
-    try:
-        values = [float(v) / 100.0 for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise ValueError(f"{flag} expects comma-separated numbers in cm, got {text!r}") from None
-    if not values:
-        raise ValueError(f"{flag} expects at least one number in cm, got {text!r}")
-    return values
+from pinchbot.utils.units import cm_list_to_m
 
 
 def register(sub) -> None:
@@ -185,8 +174,8 @@ def _collect(args) -> int:
         args.out,
         args.episodes,
         args.seed,
-        _floats_cm(args.diameters_cm, "--diameters-cm"),
-        _floats_cm(args.heights_cm, "--heights-cm"),
+        cm_list_to_m(args.diameters_cm, "--diameters-cm"),
+        cm_list_to_m(args.heights_cm, "--heights-cm"),
         workers=args.workers,
         overwrite=args.overwrite,
         executor=executor,
