@@ -94,3 +94,22 @@ def test_a_training_state_round_trips_without_pickle(tmp_path):
     assert back["optimizer"]["param_groups"][0]["betas"] == (0.9, 0.99)
     assert torch.equal(back["optimizer"]["state"][0]["exp_avg"], torch.ones(3))
     assert torch.equal(back["rng"], tree["rng"]) and back["ema"]["flag"] is None
+
+
+def test_the_loss_curve_is_read_back_from_the_run_and_its_plateau_measured(tmp_path, episodes):
+    from pinchbot.eval.plots import plot_training_losses
+    from pinchbot.utils.training import loss_plateau, read_loss_curve
+
+    cfg = load_config(TrainConfig, None, TINY + ["train.steps=12", "train.checkpoint_every=6"])
+    train_policy(cfg, episodes, tmp_path / "run", progress=False)
+    steps, loss = read_loss_curve(tmp_path / "run")
+    assert steps == list(range(1, 13)) and all(v > 0 for v in loss)
+    mean_last, change = loss_plateau(steps, loss, window=6)
+    assert mean_last == pytest.approx(sum(loss[6:]) / 6)
+    assert change == pytest.approx(mean_last / (sum(loss[:6]) / 6) - 1)
+    assert loss_plateau(steps, loss, window=7) is None  # 12 steps hold no two windows of 7
+    assert read_loss_curve(tmp_path / "none") == ([], [])
+    png = plot_training_losses(
+        {"tiny": tmp_path / "run", "not yet": tmp_path / "none"}, tmp_path / "l.png", 6
+    )
+    assert png.stat().st_size > 1000

@@ -14,6 +14,7 @@ import numpy as np
 from pinchbot.eval.eval_dir import clouds_path, final_metrics, load_episodes
 from pinchbot.metrics import bowl_axis_xy
 from pinchbot.utils.io import atomic_save_figure
+from pinchbot.utils.training import loss_plateau, read_loss_curve
 
 SLAB_M = 0.006
 
@@ -81,6 +82,25 @@ def plot_metric_curves(variants: dict, out_png: str | Path, goal_cm: float | Non
     ax_cd.set(xlabel="actions executed", ylabel="CD to goal [mm]", title="Chamfer distance" + goal)
     ax_emd.set(xlabel="actions executed", ylabel="EMD to goal [mm]", title="Earth mover's distance" + goal)
     ax_cd.legend(fontsize=7)
+    return _save(plt, fig, out_png)
+
+
+def plot_training_losses(runs: dict, out_png: str | Path, window: int = 1000) -> Path:
+    """Training loss against step for each run (log scale), each labelled with its plateau figure:
+    the mean loss of the last ``window`` steps and how much lower it is than the ``window`` before.
+
+    runs: {label: run_dir} (runs without a ``log.csv`` yet are left out)."""
+    plt, fig, ax = _figure(figsize=(8, 4.5))
+    for label, run_dir in runs.items():
+        steps, loss = read_loss_curve(run_dir)
+        if not steps:
+            continue
+        plateau = loss_plateau(steps, loss, window)
+        if plateau is not None:
+            label = f"{label}: {plateau[0]:.3f}, {100 * plateau[1]:+.1f} % over the last {window}"
+        ax.plot(steps, loss, label=label, linewidth=1)
+    ax.set(xlabel="training step", ylabel="loss (per logged interval)", yscale="log", title="Training loss")
+    ax.legend(fontsize=7)
     return _save(plt, fig, out_png)
 
 

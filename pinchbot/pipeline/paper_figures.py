@@ -10,9 +10,16 @@ from sklearn.manifold import TSNE
 from pinchbot.data.augmentation import rotate_episode, rotation_angles_deg
 from pinchbot.data.store import read_episodes
 from pinchbot.eval.eval_dir import clouds_path, load_episodes
-from pinchbot.eval.plots import plot_final_shapes, plot_metric_curves, plot_tsne
+from pinchbot.eval.plots import plot_final_shapes, plot_metric_curves, plot_training_losses, plot_tsne
 from pinchbot.metrics import bowl_diameter_mm
-from pinchbot.pipeline.budgets import ENCODER_LABELS, ENCODERS, TABLE1_VARIANTS, Variant
+from pinchbot.pipeline.budgets import (
+    ENCODER_LABELS,
+    ENCODERS,
+    TABLE1_VARIANTS,
+    Variant,
+    table1_spec,
+    table3_spec,
+)
 from pinchbot.policy.loading import load_policy
 
 
@@ -23,7 +30,7 @@ def _first_run_npz(eval_dir: Path, goal_cm: float) -> Path | None:
 
 def shapes_figures(exp) -> list[Path]:
     """Final shapes per goal and variant (Table I's policies), for the ablation (Table III's), and
-    CD / EMD over the episode per variant on the 10 cm goal."""
+    CD / EMD over the episode per variant on the 10 cm goal, and every policy's training loss."""
     fig_dir = exp.out / "figures"
     rows1 = exp.table1_rows()
     grid = {
@@ -50,6 +57,8 @@ def shapes_figures(exp) -> list[Path]:
     curve_goal = 10.0 if 10.0 in exp.budget.goals_cm else exp.budget.goals_cm[0]
     variants = {" / ".join(r.labels): r.eval_dir for r in rows1 + rows3}
     paths.append(plot_metric_curves(variants, fig_dir / "cd_emd_over_episode.png", goal_cm=curve_goal))
+    runs = {v.name: exp.policy(v) for _, v, _ in table1_spec() + table3_spec()}
+    paths.append(plot_training_losses(runs, fig_dir / "training_loss.png"))
     return paths
 
 

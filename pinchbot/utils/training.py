@@ -139,6 +139,30 @@ def read_run_info(run_dir: str | Path) -> dict | None:
     return read_json(path) if path.exists() else None
 
 
+def read_loss_curve(run_dir: str | Path) -> tuple[list[int], list[float]]:
+    """(steps, loss) of a run's ``log.csv``; two empty lists when it has none yet."""
+    import csv
+
+    path = Path(run_dir) / LOG_CSV
+    if not path.exists():
+        return [], []
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("loss") not in (None, "")]
+    return [int(r["step"]) for r in rows], [float(r["loss"]) for r in rows]
+
+
+def loss_plateau(steps: list[int], loss: list[float], window: int) -> tuple[float, float] | None:
+    """(mean loss over the last ``window`` steps, its relative change from the ``window`` steps before):
+    how much the curve still falls at the end (e.g. -0.03: 3 % lower). None for a shorter curve."""
+    if not steps or steps[-1] < 2 * window:
+        return None
+    end = steps[-1]
+    last = [v for s, v in zip(steps, loss) if s > end - window]
+    before = [v for s, v in zip(steps, loss) if end - 2 * window < s <= end - window]
+    mean_last, mean_before = sum(last) / len(last), sum(before) / len(before)
+    return mean_last, mean_last / mean_before - 1.0
+
+
 def lr_schedule(optimizer, name: str, warmup_steps: int, total_steps: int):
     """The LR schedule of every trainer (a torch ``LambdaLR``; step it after each optimiser step).
 
