@@ -112,6 +112,9 @@ def test_the_plan_lists_what_is_not_cached_yet_with_an_estimate_that_shrinks_as_
     gone = ("collect", f"train {variant.name}:", f"pre-train {variant.encoder}")
     assert not any(x.startswith(gone) for x in after_lines)
     assert len(after_lines) == len(lines) - 3 and after < before
+    # Two policies at a time: the same items, each training at the 2-job rate, the total shorter.
+    two_lines, two = exp.plan(spec, (10.0,), jobs=2)
+    assert [x.split(" (~")[0] for x in two_lines] == [x.split(" (~")[0] for x in after_lines] and two < after
     # A budget whose speeds were not measured (a GPU's) lists the items without an estimate.
     gpu = Experiment(tmp_path / "gpu", BUDGETS["paper"])
     lines, seconds = gpu.plan(spec, (10.0,))

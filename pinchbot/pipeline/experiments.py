@@ -56,6 +56,9 @@ from pinchbot.utils.io import atomic_write_json
 # cpu-small recipe's training speed at batch 16 [steps/s], one closed-loop action of an evaluation
 # episode [s, one worker, oracle observations] and one demonstration / demonstrator episode [s].
 CPU_TRAIN_STEPS_PER_S = {"pointnet": 11.5, "pointbert": 7.6}
+# ... and each policy's when two train at a time (``--jobs 2``), one torch thread each (measured on
+# the cpu budget's Table III, 2 cores): PointNet hardly needs a second thread, PointBERT does.
+CPU_TRAIN_STEPS_PER_S_2JOBS = {"pointnet": 11.0, "pointbert": 4.5}
 CPU_EVAL_S_PER_ACTION = {"oracle": 0.25, "cameras": 0.45}
 DEMONSTRATION_S = 1.5
 
@@ -226,19 +229,22 @@ class Experiment:
         return TableRow(("Demonstrator", "(reference)"), eval_dir)
 
     # ---------------------------------------------------------------- the plan
-    def plan(self, spec: list, goals_cm=None) -> tuple[list[str], float | None]:
+    def plan(self, spec: list, goals_cm=None, jobs: int = 1) -> tuple[list[str], float | None]:
         """What evaluating these table rows (see :func:`table1_spec`) still has to do, one line per
-        item, and an upper-bound estimate of its wall time [s] (None where the budget is not the
-        cpu-small recipe on a CPU, whose speeds were measured: a GPU's are not)."""
+        item, and an upper-bound estimate of its wall time [s] on 2 idle cores (None where the budget
+        is not the cpu-small recipe on a CPU, whose speeds were measured: a GPU's are not). jobs: as
+        :meth:`train_missing` (more than 2 count as 2: the estimate is for 2 cores)."""
         b = self.budget
         measured = b.device == "cpu" and b.train_preset == "cpu-small"
         workers = self.workers or b.workers
         goals = tuple(goals_cm or b.goals_cm)
+        parallel = min(jobs, 2)
+        train_rate = CPU_TRAIN_STEPS_PER_S if parallel == 1 else CPU_TRAIN_STEPS_PER_S_2JOBS
         lines, total = [], 0.0
 
-        def item(text: str, seconds: float) -> None:
+        def item(text: str, seconds: float, share: float = 1.0) -> None:
             nonlocal total
-            total += seconds
+            total += seconds * share
             lines.append(f"{text} (~{_minutes(seconds)})" if measured else text)
 
         if not (self.out / "data" / "demos.zarr").exists():
@@ -259,7 +265,7 @@ class Experiment:
                 lines.append(f"train {v.name}: train.epochs={tc.epochs}")
                 continue
             left = tc.steps - int(info.get("step", 0) if info else 0)
-            item(f"train {v.name}: {left} steps", left / CPU_TRAIN_STEPS_PER_S[v.encoder])
+            item(f"train {v.name}: {left} steps", left / train_rate[v.encoder], share=1 / parallel)
         specs = goal_specs(goals, b.runs, b.heights_m)
         rows = [(self._eval_dir(v, proj), b.max_actions) for _, v, proj in spec]
         for done, actions in rows + [(self.out / "evals" / "demonstrator", None)]:
@@ -274,9 +280,10 @@ class Experiment:
                 item(f"evaluate {done.name}: {len(missing)} episodes{cap}", len(missing) * per)
         return lines, (total if measured else None)
 
-    def say_plan(self, spec: list, goals_cm=None) -> None:
-        lines, seconds = self.plan(spec, goals_cm)
+    def say_plan(self, spec: list, goals_cm=None, jobs: int = 1) -> None:
+        lines, seconds = self.plan(spec, goals_cm, jobs)
         est = f", about {_minutes(seconds)} at most on 2 idle cores" if seconds is not None else ""
+        est += f" ({jobs} policies trained at a time)" if jobs > 1 else ""
         self.say(f"plan: {len(lines)} items{est}" + "".join(f"\n    {x}" for x in lines))
 
     def table1_rows(self) -> list[TableRow]:
@@ -300,7 +307,7 @@ def run_experiment(
     """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths.
 
     jobs: policies trained at a time, each in its own process (see :meth:`Experiment.train_missing`;
-    2 on a 2-core CPU trains a table's policies in about 0.6 of the time of one at a time).
+    2 on a 2-core CPU trains Table III's six policies in about 0.7 of the time of one at a time).
 
     observation: what the policies are trained and evaluated on ("oracle" | "cameras"; default the
     budget's): with cameras the demonstrations are observed through the simulated rig.
@@ -320,10 +327,10 @@ def run_experiment(
     t0 = time.time()
     tables = exp.out / "tables"
     if name in ("table1", "table2", "fig-shapes"):
-        exp.say_plan(table1_spec())
+        exp.say_plan(table1_spec(), jobs=jobs)
         exp.train_missing(table1_spec(), jobs)
     elif name == "table3":
-        exp.say_plan(table3_spec(), ablation_goals)
+        exp.say_plan(table3_spec(), ablation_goals, jobs)
         exp.train_missing(table3_spec(), jobs)
     if name == "table1":
         rows = exp.table1_rows() + [exp.demonstrator_row()]
