@@ -96,9 +96,9 @@ BUDGETS = {
         note="a pipeline check (40 training steps per policy, far from converged): its comparisons do "
         "not test the method; use --budget cpu",
     ),
-    # Every policy of Tables I-III trained like the demo's (6000 cpu-small steps, where the PointNet's
-    # loss has flattened; measured: 11.5 steps/s PointNet, 7.6 PointBERT-small on 2 idle cores), 9
-    # episodes per cell. Planned: ~2 h 40 min for Tables I-III on 2 cores (not yet run end to end).
+    # Every policy of Tables I-III trained like the demo's (6000 cpu-small steps; each policy's loss
+    # still falls ~5 % over its last 1000 steps as the cosine schedule ends), 9 episodes per cell.
+    # Measured: Tables I-III and the figures in 1 h 43 min on 2 idle cores with --jobs 2 (README).
     "cpu": Budget(
         "cpu",
         n_demos=20,

@@ -54,7 +54,8 @@ def register(sub) -> None:
         default="small",
         choices=("small", "cpu", "paper", "tiny"),
         help="small (a <= 45 min pipeline check on a CPU, default), cpu (every policy trained like the demo, "
-        "9 episodes per cell; ~3 h on 2 cores), paper (GPU), tiny (smoke test)",
+        "9 episodes per cell; Tables I-III 1 h 43 min on 2 cores with --jobs 2), paper (GPU), "
+        "tiny (smoke test)",
     )
     x.add_argument("--workers", type=int, default=None, help="evaluation workers (default: the budget's)")
     x.add_argument("--device", default=None, help="training device (default: the budget's)")

@@ -17,8 +17,10 @@ goals are themselves demonstrator results, so this row is the simulator's variab
 
 Budgets (:data:`BUDGETS`): ``small`` fits one experiment in <= 45 minutes on a 2-core CPU (few
 demonstrations, small encoders and U-Net, a few hundred training steps, DDIM-10 inference, 2 runs
-per goal); ``paper`` is the full protocol (20 demonstrations, paper-size networks, 3 runs) for a GPU;
-``tiny`` is a smoke test of the whole pipeline.
+per goal); ``cpu`` trains every policy like the demo's (6000 steps) and evaluates 9 episodes per cell
+(Tables I-III and the figures: 1 h 43 min on 2 idle cores with ``jobs=2``); ``paper`` is the full
+protocol (20 demonstrations, paper-size networks, 3 runs) for a GPU; ``tiny`` is a smoke test of the
+whole pipeline.
 """
 
 from __future__ import annotations
