@@ -123,13 +123,16 @@ def test_the_plan_lists_what_is_not_cached_yet_with_an_estimate_that_shrinks_as_
 
 def test_policies_trained_in_parallel_jobs_are_the_ones_one_process_trains_with_the_same_threads(tmp_path):
     import os
+    import shutil
 
     import torch
 
     from pinchbot.pipeline.experiments import Experiment
     from pinchbot.policy.run_dir import load_checkpoint
 
-    spec = [row for row in table3_spec() if row[1].name.startswith("pointnet") and row[2]][:2]
+    # Two PointNet policies without pre-training (no encoder to pre-train or to share between folders).
+    v = Variant("pointnet", pretrained=False)
+    spec = [(("a",), v, True), (("b",), Variant("pointnet", objective="regression", pretrained=False), True)]
     parallel = Experiment(tmp_path / "parallel", BUDGETS["tiny"], workers=1)
     parallel.train_missing(spec, jobs=2)
     assert parallel._untrained(spec) == []
@@ -138,7 +141,7 @@ def test_policies_trained_in_parallel_jobs_are_the_ones_one_process_trains_with_
     torch.set_num_threads(threads)
     try:
         one = Experiment(tmp_path / "one", BUDGETS["tiny"], workers=1)
-        v = spec[1][1]  # the second (no pre-training): no encoder to share between the folders
+        shutil.copytree(parallel.out / "data", one.out / "data")  # the same demonstrations, not re-collected
         one.policy(v, progress=False)
     finally:
         torch.set_num_threads(before)

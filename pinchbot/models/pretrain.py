@@ -288,8 +288,8 @@ def pretrain(
     def checkpoint(step: int) -> None:
         state["train_seconds"] = time.perf_counter() - t0
         full = {"optimizer": optimiser.state_dict(), "lr_scheduler": schedule.state_dict(), **state}
+        _write_log(out, rows)  # before the checkpoint: a kill in between leaves it ahead (dropped on resume)
         run.save_checkpoint({MODEL: model.state_dict()}, full, step)
-        _write_log(out, rows)
         run.write_info({"step": step, "total_steps": cfg.steps, "finished": False, "data": cfg.data})
 
     train_steps(

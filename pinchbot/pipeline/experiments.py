@@ -309,7 +309,7 @@ def run_experiment(
     """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths.
 
     jobs: policies trained at a time, each in its own process (see :meth:`Experiment.train_missing`;
-    2 on a 2-core CPU trains Table III's six policies in about 0.7 of the time of one at a time).
+    2 on a 2-core CPU trained Table III's six policies in 0.77 of the one-at-a-time estimate).
 
     observation: what the policies are trained and evaluated on ("oracle" | "cameras"; default the
     budget's): with cameras the demonstrations are observed through the simulated rig.

@@ -270,8 +270,10 @@ def train_policy(
             "rng": {"torch": torch.get_rng_state(), "data": g_data.get_state(), "noise": g_noise.get_state()},
         }
         logger.row(at_step, schedule.get_last_lr()[0], time.perf_counter() - t0)
-        run.save_checkpoint({rd.MODEL: raw, rd.EMA: ema_state}, state, at_step, publish=(rd.MODEL, rd.EMA))
+        # The log first: killed in between, it runs ahead of the checkpoint (a resume drops those rows
+        # and logs them again), never behind it (rows up to the checkpoint would be lost for good).
         logger.flush()
+        run.save_checkpoint({rd.MODEL: raw, rd.EMA: ema_state}, state, at_step, publish=(rd.MODEL, rd.EMA))
         run.write_info({**info, "step": at_step, "finished": at_step >= total})
 
     def one_step(at_step: int) -> float:

@@ -5,7 +5,7 @@ A run folder holds, whatever the trainer::
     RUN_DIR/
       config.yaml      the resolved config (every preset value filled in); checked on resume
       run.json         {"format": "pinchbot-run", "step", "total_steps", "finished", ...provenance}
-      log.csv          the trainer's curve (rewritten so it never runs ahead of the checkpoint)
+      log.csv          the trainer's curve (written before each checkpoint; a resume drops rows past it)
       checkpoint/      what a resume needs, replaced atomically as a whole:
         <weights>.safetensors ...   the trainer's weight files
         state.safetensors           optimiser, LR schedule, EMA, RNG states (``save_state``)
