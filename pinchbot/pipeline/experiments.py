@@ -188,10 +188,10 @@ class Experiment:
         todo.sort(key=lambda v: CPU_TRAIN_STEPS_PER_S.get(v.encoder, 0.0))
         threads = max(1, (os.cpu_count() or 1) // jobs)
         self.say(f"training {len(todo)} policies, {jobs} at a time ({threads} torch thread(s) each)")
-        jobs_ = [(self.out, self.budget, self.shared, v) for v in todo]
+        items = [(self.out, self.budget, self.shared, v) for v in todo]
         executor = LocalExecutor(min(jobs, len(todo)))
         for n, (i, _) in enumerate(
-            executor.map_unordered(_train_job, jobs_, initializer=_torch_threads, initargs=(threads,)), 1
+            executor.map_unordered(_train_job, items, initializer=_torch_threads, initargs=(threads,)), 1
         ):
             self.say(f"trained {todo[i].name} ({n}/{len(todo)})")
 
