@@ -258,10 +258,8 @@ class Experiment:
                     f"pre-train {enc} ({b.pretrain_steps} steps)",
                     b.pretrain_steps / CPU_TRAIN_STEPS_PER_S[enc],
                 )
-        for v in dict.fromkeys(v for _, v, _ in spec):
+        for v in self._untrained(spec):
             _, info = self._run(v)
-            if info and info.get("finished"):
-                continue
             tc = self.train_config(v).train
             if tc.epochs is not None:
                 lines.append(f"train {v.name}: train.epochs={tc.epochs}")

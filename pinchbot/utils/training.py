@@ -22,6 +22,7 @@ choice. Each trainer keeps only its loss and its data.
 from __future__ import annotations
 
 import contextlib
+import csv
 import math
 import shutil
 import signal
@@ -141,8 +142,6 @@ def read_run_info(run_dir: str | Path) -> dict | None:
 
 def read_loss_curve(run_dir: str | Path) -> tuple[list[int], list[float]]:
     """(steps, loss) of a run's ``log.csv``; two empty lists when it has none yet."""
-    import csv
-
     path = Path(run_dir) / LOG_CSV
     if not path.exists():
         return [], []
