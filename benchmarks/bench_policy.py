@@ -1,4 +1,5 @@
-"""Policy benchmarks: training step time per preset, and replanning latency (encode state + goal, sample a
+"""Policy benchmarks: training step time per preset (with the trainer's fused AdamW and, in the same
+process, the multi-tensor one it replaced), and replanning latency (encode state + goal, sample a
 16 x 8 chunk) for DDPM-100 and DDIM-10 with each encoder preset.
 
     .venv/bin/python benchmarks/bench_policy.py [--device cpu|cuda] [--repeats 5] [--train-steps 3]
@@ -32,13 +33,14 @@ def _sync(device):
         torch.cuda.synchronize()
 
 
-def train_step_ms(preset: str, device, steps: int, episodes) -> tuple[float, TrainConfig]:
+def train_step_ms(preset: str, device, steps: int, episodes, fused: bool = True) -> tuple[float, TrainConfig]:
     cfg = load_config(TrainConfig, preset)
     normalizer = Normalizer.fit(episodes, cfg.sampler.rotation_step_deg)
     sampler = TrainingSampler(episodes, normalizer, cfg.sampler, device=device)
     torch.manual_seed(0)
     model = PolicyModel(cfg.spec()).to(device).train()
-    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4, foreach=True)
+    kind = {"fused": True} if fused else {"foreach": True}
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4, **kind)
     times = []
     for i in range(steps + 1):
         _sync(device)
@@ -101,10 +103,11 @@ def main() -> None:
     print("\ntraining step (forward + backward + AdamW, median):")
     for preset in ["cpu-small"] + ([] if args.skip_paper else ["paper"]):
         ms, cfg = train_step_ms(preset, device, args.train_steps, episodes)
+        ms_foreach, _ = train_step_ms(preset, device, args.train_steps, episodes, fused=False)
         print(
             f"  {preset:9s} batch {cfg.train.batch_size:3d}, {cfg.sampler.n_points} points, "
             f"{cfg.policy.encoder.name} {cfg.policy.encoder.preset} + U-Net {cfg.policy.down_dims}: "
-            f"{ms:8.1f} ms/step"
+            f"{ms:8.1f} ms/step (multi-tensor AdamW {ms_foreach:.1f}: {ms_foreach / ms:.2f}x)"
         )
 
     print("\nreplanning latency (encode state + goal, sample 16 x 8; median):")

@@ -13,7 +13,8 @@ from pinchbot.data.sampler import TrainingSampler
 from pinchbot.data.synthetic import synthetic_episode
 from pinchbot.frames import HOME_ACTION
 from pinchbot.models.unet import UNET_PRESETS, ConditionalUnet1D
-from pinchbot.policy.modeling import PolicyModel, make_inference_scheduler
+from pinchbot.metrics import bowl_radius
+from pinchbot.policy.modeling import SHAPE_FEATURES, PolicyModel, make_inference_scheduler, shape_features
 from pinchbot.policy.policy import PinchBotPolicy
 from pinchbot.policy.train import TrainConfig
 
@@ -72,6 +73,28 @@ def test_goal_conditioning_is_state_embedding_previous_action_goal_embedding():
         torch.testing.assert_close(cond[:, :e], model.embed(batch["state"]))
         torch.testing.assert_close(cond[:, e : e + 8], batch["prev_action"])
         torch.testing.assert_close(cond[:, e + 8 :], model.embed(batch["goal"]))  # one shared encoder + head
+
+
+def test_shape_features_append_each_clouds_bowl_radius_and_height_in_cm_and_ignore_rotations():
+    cfg, episodes, normalizer, model = _setup("policy.shape_features=true")
+    batch = TrainingSampler(episodes, normalizer, cfg.sampler).get_batch([0, 5, 13])
+    e = cfg.policy.embed_dim
+    with torch.no_grad():
+        cond = model.condition(batch)
+        assert cond.shape == (3, 2 * e + 8 + 2 * SHAPE_FEATURES) == (3, model.cond_dim)
+        torch.testing.assert_close(cond[:, : 2 * e + 8], _setup()[3].condition(batch))  # same init, same prefix
+        state_f, goal_f = cond[:, 2 * e + 8 :].reshape(3, 2, SHAPE_FEATURES).unbind(1)
+    for i in range(3):  # the 95 % radius is metrics.bowl_radius of the cloud in metres, in cm
+        for feats, key in ((state_f, "state"), (goal_f, "goal")):
+            metres = normalizer.unnormalize_cloud(batch[key][i].double().numpy())
+            assert feats[i, 0].item() == pytest.approx(100 * bowl_radius(metres), abs=1e-3)
+            assert feats[i, 2].item() > feats[i, 3].item()  # the 95 % height is above the mean height
+    assert goal_f[2, 0] - goal_f[0, 0] == pytest.approx(2.0, abs=0.3)  # the 12 vs the 8 cm bowl
+    cloud = batch["state"]
+    c, s = np.cos(np.deg2rad(73.0)), np.sin(np.deg2rad(73.0))
+    rot = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=cloud.dtype)
+    shifted = cloud @ rot.T + torch.tensor([0.05, -0.02, 0.0])  # about another vertical axis
+    torch.testing.assert_close(shape_features(shifted), shape_features(cloud), atol=1e-5, rtol=0)
 
 
 @pytest.mark.parametrize("weighting", [True, False])

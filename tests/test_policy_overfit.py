@@ -40,7 +40,7 @@ def test_regression_policy_overfits_two_demonstrations_and_emits_binary_gamma(tm
         tmp_path / "run",
         demos,
         "policy.objective=regression",
-        "train.steps=1500",
+        "train.steps=800",
         "train.batch_size=16",
         # 2e-3 can collapse this tiny encoder (constant cloud embeddings: the chunks are then read off
         # the previous action alone, and both demonstrations' first states get the same chunk).

@@ -39,6 +39,10 @@ class PolicyConfig:
     head_hidden: the head's two hidden widths (reference 1024, 512).
     unet_preset: "paper" (down dims 256, 512, 1024) or "small" (CPU); fills every U-Net size left null.
     down_dims, step_embed_dim, kernel_size, n_groups: U-Net sizes (see ``pinchbot.models.unet``).
+    shape_features: also condition on each cloud's bowl measures (``modeling.shape_features``: its
+        radius about its own vertical axis and its height, 95 % quantile and mean of each, in cm), four
+        numbers per cloud appended to the condition. Off (the paper's) by default; docs/termination.md
+        measures it. The measures are rotation-invariant, like the augmentation.
     subgoal_weighting: in the sub-goal variant, scale the i-th cloud's embedding (i = 0 the current
         state, then the sub-goals) by ``subgoal_discount ** i`` as the reference does.
     subgoal_discount: that factor (reference 0.9), in (0, 1].
@@ -78,6 +82,7 @@ class PolicyConfig:
     step_embed_dim: int | None = None
     kernel_size: int | None = None
     n_groups: int | None = None
+    shape_features: bool = False
     subgoal_weighting: bool = True
     subgoal_discount: float = 0.9
     n_action_steps: int = 4
@@ -144,6 +149,10 @@ class PolicyConfig:
         check(
             _positive_int(self.kernel_size) and self.kernel_size % 2 == 1,
             f"policy.kernel_size must be a positive odd integer, got {self.kernel_size!r}",
+        )
+        check(
+            isinstance(self.shape_features, bool),
+            f"policy.shape_features must be true or false, got {self.shape_features!r}",
         )
         check(
             isinstance(self.subgoal_weighting, bool),

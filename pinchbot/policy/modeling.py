@@ -7,7 +7,8 @@ Conditioning (paper Sec. IV; docs/conventions.md [method]):
   ``N = S + 1 = (horizon + step) / step`` clouds counting the state; with ``subgoal_weighting`` the
   i-th cloud's embedding (i = 0 the state) is scaled by ``subgoal_discount ** i``.
 
-State, goal and sub-goal clouds go through ONE encoder and ONE head (a single batched call).
+State, goal and sub-goal clouds go through ONE encoder and ONE head (a single batched call). With
+``shape_features`` each cloud's four bowl measures (``shape_features``) follow, in the clouds' order.
 
 Objectives (``PolicyConfig.objective``):
 
@@ -59,6 +60,25 @@ def make_inference_scheduler(cfg: PolicyConfig):
     return scheduler
 
 
+SHAPE_FEATURES = 4  # per cloud: radius (95 % quantile, mean) and height (95 % quantile, mean)
+# Normalised clouds are metres x 10 (data.normalizer's reference scale): x 10 more gives centimetres,
+# so a millimetre is 0.1 in the condition (the embeddings' entries are of order 1).
+SHAPE_FEATURE_GAIN = 10.0
+
+
+def shape_features(clouds: torch.Tensor) -> torch.Tensor:
+    """Normalised clouds (B, N, 3) -> (B, 4): the radius of the points about the cloud's own vertical
+    axis (the mean of its xy points, as ``pinchbot.metrics.bowl_radius``) as its 95 % quantile and its
+    mean, and the height above the reference centre as its 95 % quantile and its mean, in cm.
+    Rotations about any vertical axis leave them unchanged."""
+    xy = clouds[..., :2]
+    r = torch.linalg.vector_norm(xy - xy.mean(dim=-2, keepdim=True), dim=-1)
+    z = clouds[..., 2]
+    q = torch.tensor(0.95, dtype=clouds.dtype, device=clouds.device)
+    feats = torch.stack([torch.quantile(r, q, dim=-1), r.mean(-1), torch.quantile(z, q, dim=-1), z.mean(-1)], -1)
+    return SHAPE_FEATURE_GAIN * feats
+
+
 class PolicyModel(nn.Module):
     """Encoder + head + U-Net. ``forward(batch, generator)`` returns the training loss (so DDP wraps it).
 
@@ -78,7 +98,7 @@ class PolicyModel(nn.Module):
         self.n_clouds = 2 if self.conditioning == "goal" else 1 + self.n_subgoals
         self.encoder = build_encoder(cfg.encoder)
         self.head = ProjectionHead(cfg.encoder.out_dim, cfg.embed_dim, *cfg.head_hidden)
-        self.cond_dim = ACTION_DIM + self.n_clouds * cfg.embed_dim
+        self.cond_dim = ACTION_DIM + self.n_clouds * (cfg.embed_dim + SHAPE_FEATURES * cfg.shape_features)
         self.unet = ConditionalUnet1D(
             ACTION_DIM,
             self.cond_dim,
@@ -125,11 +145,16 @@ class PolicyModel(nn.Module):
                     f"got {tuple(sub.shape)}"
                 )
             clouds = torch.cat([state[:, None], sub], dim=1)
-        emb = self.embed(clouds.reshape(-1, *clouds.shape[2:])).reshape(b, self.n_clouds, -1)
+        flat = clouds.reshape(-1, *clouds.shape[2:])
+        emb = self.embed(flat).reshape(b, self.n_clouds, -1)
         emb = emb * self.cloud_weights[None, :, None]
         if self.conditioning == "goal":
-            return torch.cat([emb[:, 0], prev, emb[:, 1]], dim=-1)
-        return torch.cat([prev, emb.reshape(b, -1)], dim=-1)
+            parts = [emb[:, 0], prev, emb[:, 1]]
+        else:
+            parts = [prev, emb.reshape(b, -1)]
+        if self.cfg.shape_features:
+            parts.append(shape_features(flat).reshape(b, -1))
+        return torch.cat(parts, dim=-1)
 
     # ------------------------------------------------------------------ objectives
     def forward(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:

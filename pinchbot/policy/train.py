@@ -1,9 +1,11 @@
 """Training a PinchBot policy: ``train_policy(cfg, data, out_dir)`` and its config ``TrainConfig``.
 
-AdamW (lr 1e-4, wd 1e-6), cosine schedule with 500 warm-up steps (diffusers ``get_scheduler``),
-EMA of the weights (diffusers ``EMAModel``, warm-up power 0.75: decay = 1 - (1 + step) ** -0.75,
-capped at ``ema_max_decay``), rotation augmentation on the fly (``TrainingSampler``), tqdm progress,
-CSV + TensorBoard logs and atomic checkpoints (``pinchbot.policy.run_dir``). Runs through Hugging
+AdamW (lr 1e-4, wd 1e-6; PyTorch's fused kernel: on 2 CPU cores the cpu-small policy's step, 4 M
+parameters, spent a fifth of its time in the multi-tensor AdamW), cosine schedule with 500 warm-up
+steps (diffusers ``get_scheduler``), EMA of the weights (diffusers ``EMAModel``, its multi-tensor
+update; warm-up power 0.75: decay = 1 - (1 + step) ** -0.75, capped at ``ema_max_decay``),
+rotation augmentation on the fly (``TrainingSampler``), tqdm progress, CSV + TensorBoard logs and
+atomic checkpoints (``pinchbot.policy.run_dir``). Runs through Hugging
 Face Accelerate, so ``accelerate launch -m pinchbot.cli train ...`` (or ``accelerate launch
 $(which pinchbot) train ...``) trains on several GPUs / nodes unchanged; on one CPU it runs as is.
 ``--resume`` continues from the last checkpoint with the same step, optimiser, LR schedule, EMA and
@@ -211,9 +213,11 @@ def train_policy(
     if cfg.policy.pretrained and not run.resuming:
         load_pretrained_encoder(model.encoder, cfg.policy.pretrained, cfg.policy.encoder)
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay, foreach=True)
+    optimizer = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay, fused=True)
     schedule = lr_schedule(optimizer, tc.lr_scheduler, tc.warmup_steps, total)
-    ema = EMAModel(model.parameters(), decay=tc.ema_max_decay, use_ema_warmup=True, power=tc.ema_power)
+    ema = EMAModel(
+        model.parameters(), decay=tc.ema_max_decay, use_ema_warmup=True, power=tc.ema_power, foreach=True
+    )
     g_data = torch.Generator().manual_seed(tc.seed * 7919 + 1 + rank)
     g_noise = torch.Generator(device=device).manual_seed(tc.seed * 7919 + 2 + rank)
 
