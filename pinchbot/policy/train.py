@@ -1,7 +1,7 @@
 """Training a PinchBot policy: ``train_policy(cfg, data, out_dir)`` and its config ``TrainConfig``.
 
-AdamW (lr 1e-4, wd 1e-6; PyTorch's fused kernel: on 2 CPU cores the cpu-small policy's step, 4 M
-parameters, spent a fifth of its time in the multi-tensor AdamW), cosine schedule with 500 warm-up
+AdamW (lr 1e-4, wd 1e-6; PyTorch's fused kernel: the cpu-small policy's training step, 4 M
+parameters, spent an eighth of its CPU time in the multi-tensor AdamW), cosine schedule with 500 warm-up
 steps (diffusers ``get_scheduler``), EMA of the weights (diffusers ``EMAModel``, its multi-tensor
 update; warm-up power 0.75: decay = 1 - (1 + step) ** -0.75, capped at ``ema_max_decay``),
 rotation augmentation on the fly (``TrainingSampler``), tqdm progress, CSV + TensorBoard logs and
