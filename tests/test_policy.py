@@ -12,8 +12,8 @@ from pinchbot.data.normalizer import Normalizer
 from pinchbot.data.sampler import TrainingSampler
 from pinchbot.data.synthetic import synthetic_episode
 from pinchbot.frames import HOME_ACTION
-from pinchbot.models.unet import UNET_PRESETS, ConditionalUnet1D
 from pinchbot.metrics import bowl_radius
+from pinchbot.models.unet import UNET_PRESETS, ConditionalUnet1D
 from pinchbot.policy.modeling import SHAPE_FEATURES, PolicyModel, make_inference_scheduler, shape_features
 from pinchbot.policy.policy import PinchBotPolicy
 from pinchbot.policy.train import TrainConfig
@@ -82,7 +82,8 @@ def test_shape_features_append_each_clouds_bowl_radius_and_height_in_cm_and_igno
     with torch.no_grad():
         cond = model.condition(batch)
         assert cond.shape == (3, 2 * e + 8 + 2 * SHAPE_FEATURES) == (3, model.cond_dim)
-        torch.testing.assert_close(cond[:, : 2 * e + 8], _setup()[3].condition(batch))  # same init, same prefix
+        # the encoder and head are built before the U-Net: same seed, same prefix as without the features
+        torch.testing.assert_close(cond[:, : 2 * e + 8], _setup()[3].condition(batch))
         state_f, goal_f = cond[:, 2 * e + 8 :].reshape(3, 2, SHAPE_FEATURES).unbind(1)
     for i in range(3):  # the 95 % radius is metrics.bowl_radius of the cloud in metres, in cm
         for feats, key in ((state_f, "state"), (goal_f, "goal")):

@@ -75,8 +75,8 @@ def shape_features(clouds: torch.Tensor) -> torch.Tensor:
     r = torch.linalg.vector_norm(xy - xy.mean(dim=-2, keepdim=True), dim=-1)
     z = clouds[..., 2]
     q = torch.tensor(0.95, dtype=clouds.dtype, device=clouds.device)
-    feats = torch.stack([torch.quantile(r, q, dim=-1), r.mean(-1), torch.quantile(z, q, dim=-1), z.mean(-1)], -1)
-    return SHAPE_FEATURE_GAIN * feats
+    feats = [torch.quantile(r, q, dim=-1), r.mean(-1), torch.quantile(z, q, dim=-1), z.mean(-1)]
+    return SHAPE_FEATURE_GAIN * torch.stack(feats, dim=-1)
 
 
 class PolicyModel(nn.Module):
