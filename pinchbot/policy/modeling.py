@@ -28,7 +28,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from pinchbot.frames import ACTION_DIM
+from pinchbot.frames import ACTION_DIM, REFERENCE_CLOUD_SCALE
+from pinchbot.metrics import DIAMETER_FRACTION
 from pinchbot.models.encoders import ProjectionHead, build_encoder
 from pinchbot.models.unet import ConditionalUnet1D
 from pinchbot.policy.config import PolicyConfig, PolicySpec
@@ -61,20 +62,21 @@ def make_inference_scheduler(cfg: PolicyConfig):
 
 
 SHAPE_FEATURES = 4  # per cloud: radius (95 % quantile, mean) and height (95 % quantile, mean)
-# Normalised clouds are metres x 10 (data.normalizer's reference scale): x 10 more gives centimetres,
-# so a millimetre is 0.1 in the condition (the embeddings' entries are of order 1).
-SHAPE_FEATURE_GAIN = 10.0
+# Normalised clouds are metres x REFERENCE_CLOUD_SCALE: this gain turns them into centimetres, so a
+# millimetre is 0.1 in the condition (the embeddings' entries are of order 1).
+SHAPE_FEATURE_GAIN = 100.0 / REFERENCE_CLOUD_SCALE
 
 
 def shape_features(clouds: torch.Tensor) -> torch.Tensor:
-    """Normalised clouds (B, N, 3) -> (B, 4): the radius of the points about the cloud's own vertical
-    axis (the mean of its xy points, as ``pinchbot.metrics.bowl_radius``) as its 95 % quantile and its
-    mean, and the height above the reference centre as its 95 % quantile and its mean, in cm.
-    Rotations about any vertical axis leave them unchanged."""
+    """Normalised clouds (B, N, 3) -> (B, 4), in cm: the radius of the points about the cloud's own
+    vertical axis (the mean of its xy points) as its ``DIAMETER_FRACTION`` (95 %) quantile, as
+    ``pinchbot.metrics.bowl_radius`` measures it on a cloud in metres, and as its mean; and the height
+    above the reference centre as its 95 % quantile and its mean. Rotations about any vertical axis
+    leave them unchanged."""
     xy = clouds[..., :2]
     r = torch.linalg.vector_norm(xy - xy.mean(dim=-2, keepdim=True), dim=-1)
     z = clouds[..., 2]
-    q = torch.tensor(0.95, dtype=clouds.dtype, device=clouds.device)
+    q = torch.tensor(DIAMETER_FRACTION, dtype=clouds.dtype, device=clouds.device)
     feats = [torch.quantile(r, q, dim=-1), r.mean(-1), torch.quantile(z, q, dim=-1), z.mean(-1)]
     return SHAPE_FEATURE_GAIN * torch.stack(feats, dim=-1)
 
