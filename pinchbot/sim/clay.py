@@ -40,29 +40,33 @@ from pinchbot.sim.flow import closed, flow_to_free_space, off_limits
 
 
 @njit(cache=True)
+def _slab_sdf(dx, dy, dz):
+    """Signed distance [m] of a box from the per-axis distances (dx, dy, dz) [m] outside its faces."""
+    ox, oy, oz = max(dx, 0.0), max(dy, 0.0), max(dz, 0.0)
+    return np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(dx, max(dy, dz)), 0.0)
+
+
+@njit(cache=True)
 def _finger_sdf(qx, qy, qz, gap, geom):
     """(signed distance [m], finger index) of the nearer finger to the tool-frame point q [m];
-    geom: the finger geometry (thickness, width, tip, body, curvature) [m] as a tuple."""
+    geom: the finger geometry (thickness, width, tip, body, curvature) [m] as a tuple.
+
+    The fingers differ only in their y slab and the distance grows with dy, so finger 0 is the nearer
+    one wherever its dy is not larger (no need to evaluate finger 1); elsewhere both are compared
+    (finger 0 on a tie, as ever)."""
     thick, width, tip, body, sag = geom
     half_w = 0.5 * width
     u = qx / half_w
     bend = sag * (1.0 - u * u) if u * u < 1.0 else 0.0
     dx = abs(qx) - half_w
     dz = max(-body - qz, qz - tip)
-    best = 1e9
-    who = -1
-    for f in range(2):
-        if f == 0:
-            y_lo, y_hi = -0.5 * gap - thick + bend, -0.5 * gap + bend
-        else:
-            y_lo, y_hi = 0.5 * gap + bend, 0.5 * gap + thick + bend
-        dy = max(y_lo - qy, qy - y_hi)
-        ox, oy, oz = max(dx, 0.0), max(dy, 0.0), max(dz, 0.0)
-        sdf = np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(dx, max(dy, dz)), 0.0)
-        if sdf < best:
-            best = sdf
-            who = f
-    return best, who
+    dy0 = max(-0.5 * gap - thick + bend - qy, qy - (-0.5 * gap + bend))
+    dy1 = max(0.5 * gap + bend - qy, qy - (0.5 * gap + thick + bend))
+    sdf0 = _slab_sdf(dx, dy0, dz)
+    if dy0 <= dy1:
+        return sdf0, 0
+    sdf1 = _slab_sdf(dx, dy1, dz)
+    return (sdf1, 1) if sdf1 < sdf0 else (sdf0, 0)
 
 
 @njit(cache=True)

@@ -103,6 +103,7 @@ def flow_to_free_space(occ, cov, swept, visited, dist, source, buckets, stamp, l
     shape = (nx, ny, nz)
     window = (lo[0], lo[1], hi[0], hi[1], hi[2])
     occ_flat, cov_flat, swept_flat = occ.reshape(-1), cov.reshape(-1), swept.reshape(-1)
+    offsets = NEIGHBOURS[:, 0] * (ny * nz) + NEIGHBOURS[:, 1] * nz + NEIGHBOURS[:, 2]  # flat index steps
     # Frontier entries: cell index and the next entry of the same cost (-1 ends a list).
     entry_cell = np.empty(4096, dtype=np.int64)
     entry_next = np.empty(4096, dtype=np.int64)
@@ -178,11 +179,13 @@ def flow_to_free_space(occ, cov, swept, visited, dist, source, buckets, stamp, l
             i, j, k = idx // (ny * nz), (idx // nz) % ny, idx % nz
             src = source[idx]
             si, sj, sk = src // (ny * nz), (src // nz) % ny, src % nz
+            # Away from the grid's faces and below the gripper's box no neighbour is off limits.
+            inside = 0 < i < nx - 1 and 0 < j < ny - 1 and 0 < k < min(nz, window[4]) - 1
             for nb in range(26):
                 a, b, c = i + NEIGHBOURS[nb, 0], j + NEIGHBOURS[nb, 1], k + NEIGHBOURS[nb, 2]
-                if off_limits(a, b, c, shape, window):
+                if not inside and off_limits(a, b, c, shape, window):
                     continue
-                nidx = a * ny * nz + b * nz + c
+                nidx = idx + offsets[nb]
                 if visited[nidx] == stamp and dist[nidx] <= cost:
                     continue  # settled, or already as near: the step cannot improve it
                 if closed(cov_flat[nidx], swept_flat[nidx]):
