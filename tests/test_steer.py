@@ -202,3 +202,30 @@ def test_an_episodes_return_is_the_decrease_of_chamfer_distance_plus_the_stop_bo
     assert info["n_actions"] <= ROLLOUT.max_actions and env.pinches == info["n_actions"]
     assert total == pytest.approx(cd0 - info["final_cd_mm"] + bonus)
     assert info["episode_return"] == pytest.approx(total)
+
+
+def test_the_steering_env_stops_episodes_by_the_policys_plateau_termination_as_the_rollout_does(base_run):
+    import dataclasses
+
+    from pinchbot.policy.steered import steered_from_base
+    from pinchbot.steer.env import NoiseSteeringEnv, SteerGoal
+
+    goal = SteerGoal(8.0, 0.06, demonstrate(0.06, 0.08, seed=1).clouds[-1])
+    sim = PinchPotEnv(max_steps=8)
+    opts = {"height_m": 0.06, "goal_cloud": goal.cloud}
+    # gain 1 km: the rule holds as soon as it can (after `window` actions); gain 0: it never holds, so
+    # the (untrained) chunks' own gammas, several above the threshold, must not stop the episode either.
+    for window, gain, n_actions in [(1, 1e6, 2), (3, 1e6, 4), (1, 0.0, ROLLOUT.max_actions)]:
+        policy = steered_from_base(load_policy(base_run), None, 1.5)
+        policy.cfg = dataclasses.replace(
+            policy.cfg, termination="plateau", plateau_window=window, plateau_gain_mm=gain
+        )
+        env = NoiseSteeringEnv(policy, [goal], rollout=ROLLOUT)
+        env.reset()
+        done, info = False, {}
+        while not done:
+            _, _, stopped, truncated, info = env.step(np.zeros(policy.action_dim, np.float32))
+            done = stopped or truncated
+        assert info["n_actions"] == n_actions and info["stopped"] == (gain > 0)
+        result = rollout(sim, policy, ROLLOUT, seed=7, options=opts)
+        assert result.n_actions == n_actions and result.stop_reason == ("gamma" if gain > 0 else "cap")

@@ -73,11 +73,21 @@ class PinchBotPolicy:
         if not self._queue:
             chunk = self.predict_chunk(observation)
             self._queue.extend(chunk[: self.n_action_steps])
-        action = self._queue.popleft().copy()
+        return self.terminate(self._queue.popleft(), observation)
+
+    def terminate(self, action, observation: dict, cd_mm: float | None = None) -> np.ndarray:
+        """A copy of ``action`` (8,) with its gamma as ``policy.termination`` decides it for the action taken
+        from ``observation``: the chunk's own ("chunk"), or +1 / -1 by the plateau rule ("plateau"), which
+        records the observation's CD to its goal (``cd_mm`` when the caller has it already). Called once
+        per executed action, in order, by ``select_action`` and by anything else that executes chunks
+        (the steering env)."""
+        action = np.array(action, dtype=np.float64)
         if self.cfg.termination == "plateau":
             if "goal" not in observation:
                 raise ValueError("observation is missing 'goal', needed by policy.termination=plateau")
-            self._goal_cd_mm.append(chamfer_mm(observation["point_cloud"], observation["goal"]))
+            if cd_mm is None:
+                cd_mm = chamfer_mm(observation["point_cloud"], observation["goal"])
+            self._goal_cd_mm.append(float(cd_mm))
             stop = plateau_reached(self._goal_cd_mm, self.cfg.plateau_window, self.cfg.plateau_gain_mm)
             action[PHYSICAL_ACTION_DIM] = 1.0 if stop else -1.0
         return action

@@ -4,9 +4,10 @@ One step of :class:`NoiseSteeringEnv` is one replanning of the base policy: the 
 [-1, 1]^(horizon*8) becomes the noise ``w = max_sigma * a`` (DSRL's noise space, bounded by the tanh of
 SAC's squashed Gaussian), the deterministic DDIM sampler decodes ``w`` into a chunk, and its first
 ``n_action_steps`` actions are executed in ``PinchPot-v0`` exactly as the closed-loop rollout does
-(``pinchbot.control.rollout``: collision projection, stop after an executed gamma above the threshold,
-cap on actions). The observation is the policy's condition vector (state and goal embeddings, the
-previous action; ``SteeredPolicy.observe``).
+(``pinchbot.control.rollout``: gamma from the policy's termination rule, ``PinchBotPolicy.terminate``;
+collision projection; stop after an executed gamma above the threshold; cap on actions). The
+observation is the policy's condition vector (state and goal embeddings, the previous action;
+``SteeredPolicy.observe``).
 
 Reward per step (mm of Chamfer distance to the goal): the decrease of CD over the chunk, minus
 ``tear_penalty_mm`` when the clay tore during it, plus ``max(0, stop_bonus_mm - CD)`` when the policy
@@ -106,19 +107,21 @@ class NoiseSteeringEnv(gym.Env):
         r = self.rollout_cfg
         cd_before, torn, stopped = self._cd, False, False
         for raw in chunk[: self.policy.n_action_steps]:
+            # The policy's own termination rule sets gamma, as in the rollout (its select_action).
+            raw = self.policy.terminate(raw, self._obs, cd_mm=self._cd)
             proj = project_action(raw, self._cloud, step=self._n, cfg=r.projection)
             obs, _rew, _term, _trunc, info = self.sim.step(proj.action)
             self._n += 1
             self.pinches += 1
             self._obs = obs
             self._cloud = np.asarray(obs["point_cloud"], dtype=np.float32)
+            self._cd = float(info["cd_mm"])  # PinchPot-v0's CD of this cloud to this goal (not again)
             torn = torn or bool(np.any(info.get("torn", False)))
             if proj.action[7] > r.gamma_threshold:
                 stopped = True
                 break
             if self._n >= r.max_actions:
                 break
-        self._cd = float(info["cd_mm"])  # PinchPot-v0's CD of this cloud to this goal (not computed again)
         rc = self.reward_cfg
         reward = cd_before - self._cd - (rc.tear_penalty_mm if torn and not self._torn else 0.0)
         self._torn = self._torn or torn
