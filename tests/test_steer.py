@@ -213,7 +213,7 @@ def test_the_steering_env_stops_episodes_by_the_policys_plateau_termination_as_t
     goal = SteerGoal(8.0, 0.06, demonstrate(0.06, 0.08, seed=1).clouds[-1])
     sim = PinchPotEnv(max_steps=8)
     opts = {"height_m": 0.06, "goal_cloud": goal.cloud}
-    # gain 1 km: the rule holds as soon as it can (after `window` actions); gain 0: it never holds, so
+    # gain 1e6 mm: the rule holds as soon as it can (after `window` actions); gain 0: it never holds, so
     # the (untrained) chunks' own gammas, several above the threshold, must not stop the episode either.
     for window, gain, n_actions in [(1, 1e6, 2), (3, 1e6, 4), (1, 0.0, ROLLOUT.max_actions)]:
         policy = steered_from_base(load_policy(base_run), None, 1.5)
