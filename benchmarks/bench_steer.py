@@ -99,7 +99,7 @@ def main() -> None:
     # One transition's parts, timed on their own.
     cond, _ = env.reset()
     a = np.zeros(steered.action_dim, np.float32)
-    t_decode = _median(lambda: steered.decode(cond, a), 10)
+    t_decode = _median(lambda: steered.decode(cond, a, env._obs), 10)
     c, noise = torch.as_tensor(cond[None]), torch.zeros(1, steered.horizon, 8)
     t_eager = _median(lambda: base.model.sample(c, steered.scheduler, None, noise=noise), 10)
     t_observe = _median(lambda: steered.observe(env._obs), 10)

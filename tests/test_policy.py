@@ -8,14 +8,22 @@ import pytest
 import torch
 
 from pinchbot.config import load_config
+from pinchbot.data.augmentation import canonical_angle_deg, rotate_actions, rotate_cloud_np
 from pinchbot.data.normalizer import Normalizer
 from pinchbot.data.sampler import TrainingSampler
 from pinchbot.data.synthetic import synthetic_episode
-from pinchbot.frames import HOME_ACTION
+from pinchbot.frames import HOME_ACTION, STAGE_CENTER_XY_M
 from pinchbot.metrics import bowl_radius
 from pinchbot.models.unet import UNET_PRESETS, ConditionalUnet1D
-from pinchbot.policy.modeling import SHAPE_FEATURES, PolicyModel, make_inference_scheduler, shape_features
+from pinchbot.policy.modeling import (
+    SHAPE_FEATURES,
+    PolicyModel,
+    make_inference_scheduler,
+    sector_features,
+    shape_features,
+)
 from pinchbot.policy.policy import PinchBotPolicy
+from pinchbot.policy.steered import steered_from_base
 from pinchbot.policy.train import TrainConfig
 
 TINY = [
@@ -96,6 +104,97 @@ def test_shape_features_append_each_clouds_bowl_radius_and_height_in_cm_and_igno
     rot = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=cloud.dtype)
     shifted = cloud @ rot.T + torch.tensor([0.05, -0.02, 0.0])  # about another vertical axis
     torch.testing.assert_close(shape_features(shifted), shape_features(cloud), atol=1e-5, rtol=0)
+
+
+def test_sector_features_are_each_sectors_95_percent_rim_radius_about_the_stage_centre_and_turn_with_it():
+    cfg, episodes, normalizer, model = _setup("policy.shape_features=true", "policy.sector_features=12")
+    batch = TrainingSampler(episodes, normalizer, cfg.sampler).get_batch([0, 5, 13])
+    e = cfg.policy.embed_dim
+    with torch.no_grad():
+        cond = model.condition(batch)
+    assert cond.shape == (3, 2 * e + 8 + 2 * SHAPE_FEATURES + 2 * 12) == (3, model.cond_dim)
+    state_s, goal_s = cond[:, 2 * e + 8 + 2 * SHAPE_FEATURES :].reshape(3, 2, 12).unbind(1)
+    for i in range(3):  # numpy's inverted-CDF quantile of each 30 deg sector's radii, in cm
+        for feats, key in ((state_s, "state"), (goal_s, "goal")):
+            xy = normalizer.unnormalize_cloud(batch[key][i].double().numpy())[:, :2] - STAGE_CENTER_XY_M
+            angle, radius = np.rad2deg(np.arctan2(xy[:, 1], xy[:, 0])), np.linalg.norm(xy, axis=1)
+            sector = np.floor((angle + 180.0) / 30.0).astype(int)
+            expected = [
+                100 * np.quantile(radius[sector == j], 0.95, method="inverted_cdf") for j in range(12)
+            ]
+            np.testing.assert_allclose(feats[i].numpy(), expected, atol=1e-4)
+    assert (goal_s[2] - goal_s[0]).mean() == pytest.approx(2.0, abs=0.4)  # the 12 vs the 8 cm bowl
+    # A quarter turn of the scene about the stage centre moves every sector's radius 3 sectors on.
+    cloud = batch["state"]
+    turned = torch.stack([-cloud[..., 1], cloud[..., 0], cloud[..., 2]], dim=-1)
+    torch.testing.assert_close(sector_features(turned, 12), sector_features(cloud, 12).roll(3, dims=-1))
+    # Two points, 4 and 5 cm out, just below and above phi = 0: sectors 1 and 2 of 4; 0 and 3 are empty.
+    two = torch.tensor([[[0.4, -0.01, 0.0], [0.5, 0.01, 0.0]]])
+    torch.testing.assert_close(
+        sector_features(two, 4), torch.tensor([[0.0, 4.0, 5.0, 0.0]]), atol=2e-3, rtol=0
+    )
+
+
+@pytest.mark.parametrize("frame", ["polar", "polar-step"])
+def test_canonical_rotation_shows_the_network_every_sample_with_the_previous_action_at_polar_angle_0(frame):
+    cfg, episodes, normalizer, _ = _setup(f"policy.action_frame={frame}")
+    normalizer = Normalizer.fit(episodes, cfg.sampler.rotation_step_deg, action_frame=frame)
+    plain = TrainingSampler(episodes, normalizer, cfg.sampler)
+    canonical = TrainingSampler(episodes, normalizer, cfg.sampler, canonical=True)
+    idx = torch.tensor([0, 1, 5, 13, 20])  # t = 0 (home) and later steps of both episodes
+    batch = canonical.sample_batch(5, generator=torch.Generator().manual_seed(1))
+    # polar angle 0 normalised: the home pose turned there
+    at_zero = rotate_actions(HOME_ACTION[:7], canonical_angle_deg(HOME_ACTION))
+    zero_phi = float(normalizer.normalize_prev_action(at_zero)[1])
+    prev_phi = batch["prev_action"][:, 1]
+    torch.testing.assert_close(prev_phi, torch.full((5,), zero_phi), atol=1e-4, rtol=0)
+    assert plain.sample_batch(5)["prev_action"][:, 1].std() > 0.1  # augmented: anywhere around the stage
+    # ... which is the plain sampler's batch rotated by minus the previous action's polar angle
+    prev = [episodes[e].actions[t - 1] if t else HOME_ACTION for e, t in map(plain.episode_and_step, idx)]
+    angles = torch.tensor([float(canonical_angle_deg(p)) for p in prev])
+    ours, theirs = canonical.get_batch(idx), plain.get_batch(idx, angles)
+    for key in ours:
+        torch.testing.assert_close(ours[key], theirs[key])
+
+
+def test_a_canonical_rotation_policy_is_equivariant_to_rotations_of_the_scene_about_the_stage_axis():
+    ep = _setup()[1][0]
+    obs = {"point_cloud": ep.clouds[5], "agent_pos": np.append(ep.actions[4], -1.0), "goal": ep.clouds[-1]}
+    for canonical, equivariant in ((True, True), (False, False)):
+        cfg, episodes, normalizer, model = _setup(f"policy.canonical_rotation={canonical}")
+        policy = PinchBotPolicy(model, normalizer, seed=3)
+        chunk = policy.predict_chunk(obs)
+        for angle in (37.0, -123.0):
+            turned = {k: rotate_cloud_np(obs[k], angle) for k in ("point_cloud", "goal")}
+            policy.reset(seed=3)
+            other = policy.predict_chunk(dict(turned, agent_pos=rotate_actions(obs["agent_pos"], angle)))
+            expected = rotate_actions(chunk, angle)
+            # x, y, z, Rx, Ry, d, gamma; Rz too where the rotation keeps it out of the wrist window's gap
+            same = np.allclose(other[:, [0, 1, 2, 3, 4, 6, 7]], expected[:, [0, 1, 2, 3, 4, 6, 7]], atol=1e-4)
+            assert same == equivariant
+            if canonical:
+                rz = np.isclose(other[:, 5], expected[:, 5], atol=1e-3)
+                assert rz.mean() > 0.5
+            policy.reset(seed=3)
+
+
+@pytest.mark.parametrize("frame", ["polar", "polar-step"])
+def test_a_steered_policy_decodes_the_noise_the_base_would_draw_into_the_bases_own_chunk(frame):
+    # The steering actor's latent action is the initial noise: decoding the noise the base policy's
+    # generator draws must give the base's chunk, phi steps and canonical rotation included.
+    cfg, episodes, _, model = _setup(f"policy.action_frame={frame}", "policy.canonical_rotation=true")
+    normalizer = Normalizer.fit(episodes, cfg.sampler.rotation_step_deg, action_frame=frame)
+    base = PinchBotPolicy(model, normalizer, seed=3)
+    ep = episodes[0]
+    obs = {"point_cloud": ep.clouds[5], "agent_pos": np.append(ep.actions[4], -1.0), "goal": ep.clouds[-1]}
+    chunk = base.predict_chunk(obs)
+    noise = torch.randn(1, base.horizon, 8, generator=torch.Generator().manual_seed(3))
+    steered = steered_from_base(base, None, max_sigma=10.0)
+    action = (noise / 10.0).reshape(-1).numpy()
+    decoded = steered.decode(steered.observe(obs), action, obs)
+    metres, degrees = [0, 1, 2, 6], [3, 4, 5]  # float32 noise through float32 layers: 1e-6 m, 1e-3 deg
+    np.testing.assert_allclose(decoded[:, metres], chunk[:, metres], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(decoded[:, degrees], chunk[:, degrees], rtol=0, atol=1e-3)
 
 
 @pytest.mark.parametrize("weighting", [True, False])

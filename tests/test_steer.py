@@ -15,6 +15,7 @@ import torch
 from tiny_configs import CLOSED_LOOP_POLICY
 
 from pinchbot.control.rollout import RolloutConfig, rollout
+from pinchbot.frames import HOME_ACTION
 from pinchbot.policy.loading import load_policy
 from pinchbot.policy.steered import SteeredPolicy
 from pinchbot.sim.demonstrator import demonstrate
@@ -96,7 +97,7 @@ def test_the_compiled_decoder_computes_the_eager_unets_chunks_bit_for_bit(base_r
         eager = policy.model.sample(cond, policy.scheduler, None, noise=noise)
         compiled = policy.model.sample(cond, policy.scheduler, None, noise=noise, unet=policy.decoder())
         assert torch.equal(eager, compiled)
-        chunk = policy.decode(cond[0].numpy(), action.reshape(-1).numpy())
+        chunk = policy.decode(cond[0].numpy(), action.reshape(-1).numpy(), {"agent_pos": HOME_ACTION})
         np.testing.assert_array_equal(chunk, policy.normalizer.unnormalize_action(eager[0].double().numpy()))
 
 

@@ -22,7 +22,13 @@ import math
 import numpy as np
 
 from pinchbot.data.episode import Episode
-from pinchbot.frames import STAGE_CENTER_XY_M, array_module, rotate_about_stage_xy, wrap_rz_deg
+from pinchbot.frames import (
+    STAGE_CENTER_XY_M,
+    array_module,
+    polar_angle_deg,
+    rotate_about_stage_xy,
+    wrap_rz_deg,
+)
 
 
 def rotation_angles_deg(step_deg: float) -> np.ndarray:
@@ -75,6 +81,13 @@ def rotate_actions(actions, angle_deg):
         out = np.concatenate([np.stack(cols, axis=-1), work[..., 6:]], axis=-1)
         return out.astype(arr.dtype, copy=False) if np.issubdtype(arr.dtype, np.floating) else out
     return torch.cat([torch.stack(cols, dim=-1), actions[..., 6:]], dim=-1)
+
+
+def canonical_angle_deg(prev_actions):
+    """The rotation [deg] about the stage axis that brings the previous action (..., >= 2) [m] to polar
+    angle 0: the frame a ``policy.canonical_rotation`` policy sees every observation in, which makes it
+    equivariant to rotations of the scene by construction (instead of by augmentation). numpy or torch."""
+    return -polar_angle_deg(prev_actions[..., 0], prev_actions[..., 1])
 
 
 def rotate_episode(ep: Episode, angle_deg: float) -> Episode:

@@ -18,7 +18,9 @@ A sample is one (episode, t) pair, t = 0 .. T-1 (the state before action t). Wit
   of every window). ``progress``: linspace(-1, 1, T)[index] (+1 for a one-action episode).
 
 Everything is normalised (``Normalizer``) and float32. The rotation (angle = k * rotation_step_deg,
-k uniform) turns clouds and actions together (``pinchbot.data.augmentation``).
+k uniform) turns clouds and actions together (``pinchbot.data.augmentation``). With ``canonical=True``
+(``policy.canonical_rotation``) every sample is instead rotated by ``canonical_angle_deg`` of its
+previous action, so the network sees the previous pinch (the home pose at t = 0) at polar angle 0.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pinchbot.config import check
-from pinchbot.data.augmentation import n_rotations, rotate_actions, rotate_clouds_torch
+from pinchbot.data.augmentation import canonical_angle_deg, n_rotations, rotate_actions, rotate_clouds_torch
 from pinchbot.data.normalizer import Normalizer, augmented_range
 from pinchbot.frames import HOME_ACTION, STAGE_CENTER_XY_M, array_module
 
@@ -97,14 +99,22 @@ def subgoal_indices(t, step: int, count: int, last):
 
 
 class TrainingSampler:
-    """``TrainingSampler(episodes, normalizer, cfg, device="cpu", seed=0)``; len = (episode, t) pairs."""
+    """``TrainingSampler(episodes, normalizer, cfg, device="cpu", seed=0, canonical=False)``; len = (episode,
+    t) pairs."""
 
     def __init__(
-        self, episodes, normalizer: Normalizer, cfg: SamplerConfig | None = None, device="cpu", seed: int = 0
+        self,
+        episodes,
+        normalizer: Normalizer,
+        cfg: SamplerConfig | None = None,
+        device="cpu",
+        seed: int = 0,
+        canonical: bool = False,
     ):
         import torch
 
         self.cfg = cfg or SamplerConfig()
+        self.canonical = bool(canonical)
         self.normalizer = normalizer
         self.device = torch.device(device)
         episodes = list(episodes)
@@ -201,6 +211,9 @@ class TrainingSampler:
             pts = torch.as_tensor(point_indices, dtype=torch.int64).to(dev)
 
         T, t, c0, a0 = self._T[idx], self._t[idx], self._cloud0[idx], self._action0[idx]
+        prev = torch.where((t > 0)[:, None], self.actions[a0 + torch.clamp(t - 1, min=0)], self._home)
+        if self.canonical:
+            angles = canonical_angle_deg(prev)
         rows = [c0 + t, c0 + T]  # state, goal
         if self.cfg.conditioning == "subgoal":
             sub = subgoal_indices(t, self.cfg.subgoal_step, self.cfg.n_subgoals, T)
@@ -219,7 +232,6 @@ class TrainingSampler:
 
         a_idx = torch.minimum(t[:, None] + self._h, T[:, None] - 1)  # (B, H) index within the episode
         chunk = self.actions[a0[:, None] + a_idx]  # (B, H, 7)
-        prev = torch.where((t > 0)[:, None], self.actions[a0 + torch.clamp(t - 1, min=0)], self._home)
         both = rotate_actions(torch.cat([chunk, prev[:, None]], dim=1), angles)
         gamma = self._gamma(a_idx, T)
         chunk_norm = self.normalizer.normalize_chunk(both[:, :-1], both[:, -1])

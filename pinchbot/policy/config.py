@@ -43,6 +43,15 @@ class PolicyConfig:
         radius about its own vertical axis and its height, 95 % quantile and mean of each, in cm), four
         numbers per cloud appended to the condition. Off (the paper's) by default; docs/termination.md
         measures it. The measures are rotation-invariant, like the augmentation.
+    sector_features: K > 0 also conditions on each cloud's rim radius in K sectors of polar angle
+        about the stage centre (``modeling.sector_features``, cm), K numbers per cloud after the
+        shape features: where around the wall the bowl is too wide or narrow. 0 (the paper's): off.
+    canonical_rotation: show the network every observation (clouds, previous action) rotated about the
+        stage axis so that the previous action lies at polar angle 0, and rotate its chunk back
+        (``data.augmentation.canonical_angle_deg``); training samples are rotated so instead of by a
+        random augmentation angle. The policy is then equivariant to rotations of the scene by
+        construction, and a chunk's polar angles are relative to the last pinch. Off (the paper's:
+        random rotation augmentation) by default; docs/termination.md measures it.
     subgoal_weighting: in the sub-goal variant, scale the i-th cloud's embedding (i = 0 the current
         state, then the sub-goals) by ``subgoal_discount ** i`` as the reference does.
     subgoal_discount: that factor (reference 0.9), in (0, 1].
@@ -83,6 +92,8 @@ class PolicyConfig:
     kernel_size: int | None = None
     n_groups: int | None = None
     shape_features: bool = False
+    sector_features: int = 0
+    canonical_rotation: bool = False
     subgoal_weighting: bool = True
     subgoal_discount: float = 0.9
     n_action_steps: int = 4
@@ -153,6 +164,16 @@ class PolicyConfig:
         check(
             isinstance(self.shape_features, bool),
             f"policy.shape_features must be true or false, got {self.shape_features!r}",
+        )
+        check(
+            isinstance(self.sector_features, int)
+            and not isinstance(self.sector_features, bool)
+            and 0 <= self.sector_features <= 360,
+            f"policy.sector_features must be a number of sectors in [0, 360], got {self.sector_features!r}",
+        )
+        check(
+            isinstance(self.canonical_rotation, bool),
+            f"policy.canonical_rotation must be true or false, got {self.canonical_rotation!r}",
         )
         check(
             isinstance(self.subgoal_weighting, bool),

@@ -4,8 +4,8 @@ A policy trained on a set of demonstrations should, at their own states, predict
 demonstrate. ``chunk_errors`` measures that: at state t of an episode the policy sees what it saw in
 training (the state cloud, the previous action, the episode's final cloud as the goal) and its chunk is
 compared with the training target (``TrainingSampler.get_batch``: the same padding with the stop token,
-the same action frame), as the mean absolute difference over the chunk's (T, 8) normalised entries,
-each dimension in [-1, 1]. Used by the overfit tests and ``benchmarks/overfit_policy.py``.
+the same action frame, unrotated), as the mean absolute difference over the chunk's (T, 8) normalised
+entries, each dimension in [-1, 1]. Used by the overfit tests and ``benchmarks/overfit_policy.py``.
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def chunk_errors(policy, episodes, sampler_config: SamplerConfig, states: int | 
             raise ValueError(f"chunk_errors: episode {k} has {ep.length} states, fewer than {states}")
         for t in range(states):
             target = sampler.get_batch([start + t])["action"][0].numpy()
-            pred = policy.normalizer.normalize_action(policy.predict_chunk(demonstration_observation(ep, t)))
+            obs = demonstration_observation(ep, t)
+            pred = policy.normalizer.normalize_chunk(policy.predict_chunk(obs), obs["agent_pos"])
             errors[k, t] = float(np.abs(pred - target).mean())
         start += ep.length
     return errors

@@ -8,7 +8,8 @@ Conditioning (paper Sec. IV; docs/conventions.md [method]):
   i-th cloud's embedding (i = 0 the state) is scaled by ``subgoal_discount ** i``.
 
 State, goal and sub-goal clouds go through ONE encoder and ONE head (a single batched call). With
-``shape_features`` each cloud's four bowl measures (``shape_features``) follow, in the clouds' order.
+``shape_features`` each cloud's four bowl measures (``shape_features``) follow, in the clouds' order;
+with ``sector_features`` K > 0 then each cloud's rim radius in K sectors (``sector_features``).
 
 Objectives (``PolicyConfig.objective``):
 
@@ -81,6 +82,32 @@ def shape_features(clouds: torch.Tensor) -> torch.Tensor:
     return SHAPE_FEATURE_GAIN * torch.stack(feats, dim=-1)
 
 
+def sector_features(clouds: torch.Tensor, k: int) -> torch.Tensor:
+    """Normalised clouds (B, N, 3) -> (B, k), in cm: the rim radius of each of ``k`` equal sectors of
+    polar angle about the stage centre (the origin of normalised xy, and of the polar action frame's
+    phi), sector i covering [-180 + i * 360 / k, -180 + (i + 1) * 360 / k) deg: the nearest-rank
+    ``DIAMETER_FRACTION`` (95 %) quantile of the radius of its points, 0 for a sector without points. Where
+    ``shape_features`` says how wide the bowl is, these say where around the wall it is too wide or
+    too narrow (the unevenness one ring's missed or repeated pinches leave); a rotation of the scene
+    about the stage centre shifts them cyclically, as it shifts the actions' phi."""
+    xy = clouds[..., :2]
+    r = torch.linalg.vector_norm(xy, dim=-1)
+    angle = torch.atan2(xy[..., 1], xy[..., 0])
+    sector = ((angle + torch.pi) * (k / (2 * torch.pi))).long().clamp_(0, k - 1)
+    # Sorted by (sector, radius), each sector's points are contiguous with growing radius: the
+    # nearest-rank quantile is the one at rank ceil(q * count) of its run.
+    span = float(r.max()) + 1.0 if r.numel() else 1.0
+    r_sorted, _ = torch.sort(sector * span + r, dim=-1)
+    count = torch.zeros(r.shape[0], k, dtype=torch.long, device=r.device).scatter_add_(
+        1, sector, torch.ones_like(sector)
+    )
+    start = count.cumsum(dim=1) - count
+    rank = torch.ceil(DIAMETER_FRACTION * count).long().clamp_(min=1)
+    index = (start + rank - 1).clamp_(max=r.shape[-1] - 1)
+    q = r_sorted.gather(1, index) - torch.arange(k, device=r.device) * span
+    return SHAPE_FEATURE_GAIN * torch.where(count > 0, q, 0.0)
+
+
 class PolicyModel(nn.Module):
     """Encoder + head + U-Net. ``forward(batch, generator)`` returns the training loss (so DDP wraps it).
 
@@ -100,7 +127,8 @@ class PolicyModel(nn.Module):
         self.n_clouds = 2 if self.conditioning == "goal" else 1 + self.n_subgoals
         self.encoder = build_encoder(cfg.encoder)
         self.head = ProjectionHead(cfg.encoder.out_dim, cfg.embed_dim, *cfg.head_hidden)
-        self.cond_dim = ACTION_DIM + self.n_clouds * (cfg.embed_dim + SHAPE_FEATURES * cfg.shape_features)
+        per_cloud = cfg.embed_dim + SHAPE_FEATURES * cfg.shape_features + cfg.sector_features
+        self.cond_dim = ACTION_DIM + self.n_clouds * per_cloud
         self.unet = ConditionalUnet1D(
             ACTION_DIM,
             self.cond_dim,
@@ -156,6 +184,8 @@ class PolicyModel(nn.Module):
             parts = [prev, emb.reshape(b, -1)]
         if self.cfg.shape_features:
             parts.append(shape_features(flat).reshape(b, -1))
+        if self.cfg.sector_features:
+            parts.append(sector_features(flat, self.cfg.sector_features).reshape(b, -1))
         return torch.cat(parts, dim=-1)
 
     # ------------------------------------------------------------------ objectives

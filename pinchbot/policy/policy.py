@@ -26,6 +26,7 @@ from collections import deque
 import numpy as np
 import torch
 
+from pinchbot.data.augmentation import canonical_angle_deg, rotate_actions, rotate_cloud_np
 from pinchbot.frames import ACTION_DIM, PHYSICAL_ACTION_DIM
 from pinchbot.metrics import chamfer_mm
 from pinchbot.policy.modeling import PolicyModel, make_inference_scheduler
@@ -101,8 +102,25 @@ class PinchBotPolicy:
             k = self.cfg.samples if self.cfg.objective == "diffusion" else 1
             chunks = self.model.sample(cond.expand(k, -1), self.scheduler, self.generator)
             chunk = reduce_samples(chunks, self.n_action_steps, self.cfg.sample_reduce)
+        return self.to_physical(chunk, observation)
+
+    def to_physical(self, chunk: torch.Tensor, observation: dict) -> np.ndarray:
+        """A normalised chunk (horizon, 8) the network predicted for ``observation`` -> physical
+        world-frame actions (horizon, 8) float64: the action frame undone (in "polar-step" the phi steps
+        summed from the observation's previous action) and, with ``policy.canonical_rotation``, the
+        rotation the network saw the observation in."""
         prev = np.asarray(observation["agent_pos"], dtype=np.float64).reshape(-1)[:PHYSICAL_ACTION_DIM]
-        return self.normalizer.unnormalize_chunk(chunk.double().cpu().numpy(), prev)
+        angle = self._canonical_angle(observation)
+        out = self.normalizer.unnormalize_chunk(chunk.double().cpu().numpy(), rotate_actions(prev, angle))
+        return rotate_actions(out, -angle) if angle else out
+
+    def _canonical_angle(self, observation: dict) -> float:
+        """With ``policy.canonical_rotation``: the rotation about the stage axis that puts the previous
+        action at polar angle 0 (the network sees every observation so); else 0."""
+        if not self.cfg.canonical_rotation:
+            return 0.0
+        prev = np.asarray(observation["agent_pos"], dtype=np.float64).reshape(-1)
+        return float(canonical_angle_deg(prev))
 
     def embed(self, clouds, batch_size: int = 64) -> np.ndarray:
         """Clouds (B, N, 3) [m] -> embeddings (B, embed_dim) float32 (encoder + head, e.g. for T-SNE)."""
@@ -156,6 +174,11 @@ class PinchBotPolicy:
         def t(a):
             return torch.as_tensor(np.asarray(a, dtype=np.float32)[None], device=self.device)
 
+        angle = self._canonical_angle(obs)
+        if angle:
+            obs = dict(obs, point_cloud=rotate_cloud_np(obs["point_cloud"], angle))
+            obs.update({k: rotate_cloud_np(obs[k], angle) for k in ("goal", "subgoals") if k in obs})
+            prev = rotate_actions(prev, angle)
         batch = {
             "state": t(self._cloud(obs["point_cloud"], "observation point_cloud")),
             "prev_action": t(self.normalizer.normalize_prev_action(prev)),

@@ -60,8 +60,8 @@ class NoiseActor(nn.Module):
 class SteeredPolicy(PinchBotPolicy):
     """``PinchBotPolicy`` whose chunks start from the actor's noise; ``actor=None``: the base's own noise.
 
-    ``observe(obs)`` -> the actor's observation (cond_dim,) float32; ``decode(cond, action)`` -> the chunk
-    (horizon, 8) in physical units for an action in [-1, 1]^(horizon*8). Same action queue as the base.
+    ``observe(obs)`` -> the actor's observation (cond_dim,) float32; ``decode(cond, action, obs)`` -> the
+    chunk (horizon, 8) in physical units for an action in [-1, 1]^(horizon*8). Same action queue as the base.
     """
 
     def __init__(self, model, normalizer, actor: NoiseActor | None, max_sigma: float, device="cpu", seed=0):
@@ -85,14 +85,16 @@ class SteeredPolicy(PinchBotPolicy):
             cond = self.model.condition(self._observation_batch(observation))
         return cond[0].float().cpu().numpy()
 
-    def decode(self, cond, action) -> np.ndarray:
-        """cond (cond_dim,) and action (horizon*8,) in [-1, 1] -> chunk (horizon, 8) physical units."""
+    def decode(self, cond, action, observation: dict) -> np.ndarray:
+        """cond (cond_dim,) of ``observation`` and action (horizon*8,) in [-1, 1] -> chunk (horizon, 8)
+        in physical units (``to_physical``: the observation's previous action anchors a "polar-step"
+        chunk and the canonical rotation)."""
         a = np.clip(np.asarray(action, dtype=np.float32).reshape(self.horizon, ACTION_DIM), -1.0, 1.0)
         c = torch.as_tensor(np.asarray(cond, dtype=np.float32)[None], device=self.device)
         noise = torch.as_tensor(self.max_sigma * a[None], device=self.device)
         with torch.no_grad():
             chunk = self.model.sample(c, self.scheduler, self.generator, noise=noise, unet=self.decoder())[0]
-        return self.normalizer.unnormalize_action(chunk.double().cpu().numpy())
+        return self.to_physical(chunk, observation)
 
     def decoder(self):
         """The denoising network ``decode`` runs: for a diffusion policy, the base's U-Net traced and
@@ -126,7 +128,7 @@ class SteeredPolicy(PinchBotPolicy):
         if self.actor is None:
             return super().predict_chunk(observation)
         cond = self.observe(observation)
-        return self.decode(cond, self.act(cond))
+        return self.decode(cond, self.act(cond), observation)
 
 
 def steer_spec(obs_dim: int, action_dim: int, max_sigma: float, net_arch, activation: str) -> dict:

@@ -205,7 +205,14 @@ def train_policy(
             episodes, rotation_step_deg=cfg.sampler.rotation_step_deg, action_frame=cfg.policy.action_frame
         )
     )
-    sampler = TrainingSampler(episodes, normalizer, cfg.sampler, device=device, seed=tc.seed)
+    sampler = TrainingSampler(
+        episodes,
+        normalizer,
+        cfg.sampler,
+        device=device,
+        seed=tc.seed,
+        canonical=cfg.policy.canonical_rotation,
+    )
     samples_per_epoch = len(episodes) * sampler.n_rotations
     total = tc.total_steps(samples_per_epoch, accelerator.num_processes)
 

@@ -103,7 +103,7 @@ class NoiseSteeringEnv(gym.Env):
     def step(self, action):
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        chunk = self.policy.decode(self._cond, action)
+        chunk = self.policy.decode(self._cond, action, self._obs)
         r = self.rollout_cfg
         cd_before, torn, stopped = self._cd, False, False
         for raw in chunk[: self.policy.n_action_steps]:
