@@ -111,8 +111,10 @@ class PinchBotPolicy:
         rotation the network saw the observation in."""
         prev = np.asarray(observation["agent_pos"], dtype=np.float64).reshape(-1)[:PHYSICAL_ACTION_DIM]
         angle = self._canonical_angle(observation)
+        if not angle:
+            return self.normalizer.unnormalize_chunk(chunk.double().cpu().numpy(), prev)
         out = self.normalizer.unnormalize_chunk(chunk.double().cpu().numpy(), rotate_actions(prev, angle))
-        return rotate_actions(out, -angle) if angle else out
+        return rotate_actions(out, -angle)
 
     def _canonical_angle(self, observation: dict) -> float:
         """With ``policy.canonical_rotation``: the rotation about the stage axis that puts the previous
@@ -142,8 +144,8 @@ class PinchBotPolicy:
         return np.concatenate(out, axis=0) if out else np.zeros((0, self.cfg.embed_dim), np.float32)
 
     # ------------------------------------------------------------------ observation -> normalised tensors
-    def _cloud(self, points, name: str) -> np.ndarray:
-        """(N, 3) [m] -> (n_points, 3) float32 normalised."""
+    def _cloud(self, points, name: str, angle_deg: float = 0.0) -> np.ndarray:
+        """(N, 3) [m] -> (n_points, 3) float32 normalised, turned by ``angle_deg`` about the stage axis."""
         pts = validate_cloud(points, name=name)
         n = len(pts)
         if n < self.n_points:
@@ -153,6 +155,8 @@ class PinchBotPolicy:
                 rng = np.random.default_rng(self.seed)
                 self._point_choice[n] = np.sort(rng.choice(n, self.n_points, replace=False))
             pts = pts[self._point_choice[n]]
+        if angle_deg:
+            pts = rotate_cloud_np(pts, angle_deg)
         return self.normalizer.normalize_cloud(pts).astype(np.float32)
 
     def _observation_batch(self, obs: dict) -> dict:
@@ -176,11 +180,9 @@ class PinchBotPolicy:
 
         angle = self._canonical_angle(obs)
         if angle:
-            obs = dict(obs, point_cloud=rotate_cloud_np(obs["point_cloud"], angle))
-            obs.update({k: rotate_cloud_np(obs[k], angle) for k in ("goal", "subgoals") if k in obs})
             prev = rotate_actions(prev, angle)
         batch = {
-            "state": t(self._cloud(obs["point_cloud"], "observation point_cloud")),
+            "state": t(self._cloud(obs["point_cloud"], "observation point_cloud", angle)),
             "prev_action": t(self.normalizer.normalize_prev_action(prev)),
         }
         if self.conditioning == "goal":
@@ -188,7 +190,7 @@ class PinchBotPolicy:
                 raise ValueError(
                     "observation is missing 'goal' (the goal cloud), needed by a goal-conditioned policy"
                 )
-            batch["goal"] = t(self._cloud(obs["goal"], "observation goal"))
+            batch["goal"] = t(self._cloud(obs["goal"], "observation goal", angle))
         else:
             if "subgoals" not in obs:
                 raise ValueError(
@@ -201,7 +203,7 @@ class PinchBotPolicy:
                     f"observation subgoals must have shape ({self.n_subgoals}, N, 3), got {sub.shape}"
                 )
             batch["subgoals"] = t(
-                np.stack([self._cloud(c, f"observation subgoals[{i}]") for i, c in enumerate(sub)])
+                np.stack([self._cloud(c, f"observation subgoals[{i}]", angle) for i, c in enumerate(sub)])
             )
         return batch
 
