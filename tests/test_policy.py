@@ -155,6 +155,8 @@ def test_canonical_rotation_shows_the_network_every_sample_with_the_previous_act
     ours, theirs = canonical.get_batch(idx), plain.get_batch(idx, angles)
     for key in ours:
         torch.testing.assert_close(ours[key], theirs[key])
+    with pytest.raises(ValueError, match="canonical sampler rotates each sample itself"):
+        canonical.get_batch(idx, angles)
 
 
 def test_a_canonical_rotation_policy_is_equivariant_to_rotations_of_the_scene_about_the_stage_axis():

@@ -190,10 +190,15 @@ class TrainingSampler:
         points = None
         if self.cfg.n_points < self.n_stored_points:
             points = torch.randperm(self.n_stored_points, generator=g)[: self.cfg.n_points]
-        return self.get_batch(idx, k.to(torch.float32) * self.cfg.rotation_step_deg, points)
+        # A canonical sampler draws k too (the same stream of indices and points), but its rotation is
+        # each sample's own.
+        angles = None if self.canonical else k.to(torch.float32) * self.cfg.rotation_step_deg
+        return self.get_batch(idx, angles, points)
 
     def get_batch(self, indices, angles_deg=None, point_indices=None) -> dict:
-        """Deterministic batch for sample ``indices`` (B,) rotated by ``angles_deg`` (B,) [deg] (0 if None).
+        """Deterministic batch for sample ``indices`` (B,) rotated by ``angles_deg`` (B,) [deg] (0 if None;
+        a canonical sampler rotates each sample by ``canonical_angle_deg`` of its previous action and
+        takes no angles).
 
         ``point_indices`` picks the cloud points (default: a fixed subset from the seed when
         n_points < stored points, else all). Returns the dict described in the module docstring.
@@ -203,6 +208,8 @@ class TrainingSampler:
         dev = self.device
         idx = torch.as_tensor(indices, dtype=torch.int64).to(dev)
         b = idx.shape[0]
+        if self.canonical and angles_deg is not None:
+            raise ValueError("get_batch: a canonical sampler rotates each sample itself; pass no angles_deg")
         angles = torch.zeros(b) if angles_deg is None else torch.as_tensor(angles_deg, dtype=torch.float32)
         angles = angles.to(dev).reshape(b)
         if point_indices is None:

@@ -96,7 +96,7 @@ def sector_features(clouds: torch.Tensor, k: int) -> torch.Tensor:
     sector = ((angle + torch.pi) * (k / (2 * torch.pi))).long().clamp_(0, k - 1)
     # Sorted by (sector, radius), each sector's points are contiguous with growing radius: the
     # nearest-rank quantile is the one at rank ceil(q * count) of its run.
-    span = float(r.max()) + 1.0 if r.numel() else 1.0
+    span = r.amax() + 1.0 if r.numel() else r.new_tensor(1.0)  # a tensor: no device sync per batch
     r_sorted, _ = torch.sort(sector * span + r, dim=-1)
     count = torch.zeros(r.shape[0], k, dtype=torch.long, device=r.device).scatter_add_(
         1, sector, torch.ones_like(sector)

@@ -111,10 +111,9 @@ class PinchBotPolicy:
         rotation the network saw the observation in."""
         prev = np.asarray(observation["agent_pos"], dtype=np.float64).reshape(-1)[:PHYSICAL_ACTION_DIM]
         angle = self._canonical_angle(observation)
-        if not angle:
-            return self.normalizer.unnormalize_chunk(chunk.double().cpu().numpy(), prev)
-        out = self.normalizer.unnormalize_chunk(chunk.double().cpu().numpy(), rotate_actions(prev, angle))
-        return rotate_actions(out, -angle)
+        seen_prev = rotate_actions(prev, angle) if angle else prev
+        out = self.normalizer.unnormalize_chunk(chunk.double().cpu().numpy(), seen_prev)
+        return rotate_actions(out, -angle) if angle else out
 
     def _canonical_angle(self, observation: dict) -> float:
         """With ``policy.canonical_rotation``: the rotation about the stage axis that puts the previous
