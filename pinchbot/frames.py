@@ -153,6 +153,14 @@ def phi_steps(phi_deg, prev_phi_deg):
     return xp.remainder(phi_deg - previous + 180.0, 360.0) - 180.0
 
 
+def ring_direction(phi_deg, before_phi_deg):
+    """Which way round the stage axis the step from polar angle ``before_phi_deg`` to ``phi_deg``
+    (...,) [deg] goes: +1 (counter-clockwise, or no step) or -1, as floats. numpy or torch."""
+    xp = array_module(phi_deg)
+    step = xp.remainder(phi_deg - before_phi_deg + 180.0, 360.0) - 180.0
+    return 1.0 - 2.0 * (step < 0)
+
+
 def phi_from_steps(steps_deg, prev_phi_deg):
     """Inverse of :func:`phi_steps`: the polar angles (..., H) [deg], unwrapped (any real value)."""
     xp = array_module(steps_deg)

@@ -12,7 +12,7 @@ from pinchbot.data.augmentation import canonical_angle_deg, rotate_actions, rota
 from pinchbot.data.normalizer import Normalizer
 from pinchbot.data.sampler import TrainingSampler
 from pinchbot.data.synthetic import synthetic_episode
-from pinchbot.frames import HOME_ACTION, STAGE_CENTER_XY_M
+from pinchbot.frames import HOME_ACTION, STAGE_CENTER_XY_M, polar_angle_deg
 from pinchbot.metrics import bowl_radius
 from pinchbot.models.unet import UNET_PRESETS, ConditionalUnet1D
 from pinchbot.policy.modeling import (
@@ -197,6 +197,86 @@ def test_a_steered_policy_decodes_the_noise_the_base_would_draw_into_the_bases_o
     metres, degrees = [0, 1, 2, 6], [3, 4, 5]  # float32 noise through float32 layers: 1e-6 m, 1e-3 deg
     np.testing.assert_allclose(decoded[:, metres], chunk[:, metres], rtol=0, atol=1e-6)
     np.testing.assert_allclose(decoded[:, degrees], chunk[:, degrees], rtol=0, atol=1e-3)
+
+
+def _ring_setup(*overrides):
+    cfg, episodes, _, model = _setup(
+        "policy.action_frame=polar-step", "policy.ring_direction=true", *overrides
+    )
+    normalizer = Normalizer.fit(episodes, cfg.sampler.rotation_step_deg, action_frame="polar-step")
+    return cfg, episodes, normalizer, model
+
+
+def _phi(a):
+    return polar_angle_deg(np.asarray(a)[..., 0], np.asarray(a)[..., 1])
+
+
+def test_ring_direction_counts_each_samples_phi_steps_the_way_its_last_step_went():
+    cfg, episodes, normalizer, model = _ring_setup()
+    plain = TrainingSampler(episodes, normalizer, cfg.sampler)
+    ring = TrainingSampler(episodes, normalizer, cfg.sampler, ring_direction=True)
+    idx = torch.arange(len(ring))
+    angles = torch.linspace(-170.0, 170.0, len(ring))  # the direction does not turn with the scene
+    ours, theirs = ring.get_batch(idx, angles), plain.get_batch(idx, angles)
+    expected = []
+    for i in idx.tolist():
+        e, t = ring.episode_and_step(i)
+        acts = episodes[e].actions
+        prev = acts[t - 1] if t > 0 else HOME_ACTION
+        before = acts[t - 2] if t > 1 else HOME_ACTION
+        step = (_phi(prev) - _phi(before) + 180.0) % 360.0 - 180.0
+        expected.append(-1.0 if step < 0 else 1.0)
+    expected = torch.tensor(expected)
+    assert 0 < (expected < 0).sum() < len(expected)  # the synthetic episodes go both ways
+    torch.testing.assert_close(ours["direction"][:, 0], expected)
+    torch.testing.assert_close(ours["action"][..., 1], theirs["action"][..., 1] * expected[:, None])
+    for key in ("state", "goal", "prev_action"):
+        torch.testing.assert_close(ours[key], theirs[key])
+    torch.testing.assert_close(
+        ours["action"][..., [0, 2, 3, 4, 5, 6, 7]], theirs["action"][..., [0, 2, 3, 4, 5, 6, 7]]
+    )
+    with torch.no_grad():  # the direction is the condition's last entry
+        cond = model.condition(ours)
+    assert cond.shape == (len(ring), model.cond_dim) == (len(ring), 2 * cfg.policy.embed_dim + 8 + 1)
+    torch.testing.assert_close(cond[:, -1], expected)
+    chunk = np.random.default_rng(0).uniform(-1, 1, (3, 16, 8))
+    prev, direction = episodes[0].actions[:3], np.array([1.0, -1.0, -1.0])
+    back = normalizer.normalize_chunk(normalizer.unnormalize_chunk(chunk, prev, direction), prev, direction)
+    np.testing.assert_allclose(back[..., :2], chunk[..., :2], atol=1e-9)
+    with pytest.raises(ValueError, match="ring_direction needs policy.action_frame: polar-step"):
+        load_config(TrainConfig, None, TINY + ["policy.ring_direction=true", "policy.action_frame=polar"])
+    with pytest.raises(ValueError, match="ring_direction needs the polar-step action frame"):
+        TrainingSampler(episodes, Normalizer.fit(episodes, 2.0), cfg.sampler, ring_direction=True)
+
+
+def test_a_ring_direction_policy_takes_the_direction_from_the_previous_action_it_was_shown():
+    cfg, episodes, normalizer, model = _ring_setup()
+    policy = steered_from_base(PinchBotPolicy(model, normalizer, seed=3), None, max_sigma=10.0)
+    acts = episodes[1].actions
+    # two earlier actions from which the step to action 4 goes one way and the other
+    ahead, behind = (np.append(rotate_actions(acts[4], a), -1.0) for a in (-30.0, 30.0))
+    obs = {
+        "point_cloud": episodes[1].clouds[5],
+        "agent_pos": np.append(acts[4], -1.0),
+        "goal": episodes[1].clouds[-1],
+    }
+    home_way = 1.0 if (_phi(acts[4]) - _phi(HOME_ACTION) + 180.0) % 360.0 - 180.0 >= 0 else -1.0
+    action = np.random.default_rng(1).uniform(-1, 1, policy.action_dim)
+    chunks = {}
+    for name, before, way in (("first", None, home_way), ("ahead", ahead, 1.0), ("behind", behind, -1.0)):
+        policy.reset(seed=3)
+        if before is not None:
+            policy.terminate(before, dict(obs, agent_pos=before))
+        cond = policy.observe(obs)
+        assert cond[-1] == way
+        # the same network output, decoded the way this history says
+        chunks[name] = policy.decode(np.append(cond[:-1], 1.0), action, obs)
+    steps = {
+        k: (np.diff(np.append(_phi(acts[4]), _phi(c))) + 180.0) % 360.0 - 180.0 for k, c in chunks.items()
+    }
+    np.testing.assert_allclose(steps["behind"], -steps["ahead"], atol=1e-6)
+    np.testing.assert_allclose(chunks["behind"][:, [2, 3, 4, 6]], chunks["ahead"][:, [2, 3, 4, 6]], atol=1e-6)
+    np.testing.assert_allclose(steps["first"], home_way * steps["ahead"], atol=1e-6)
 
 
 @pytest.mark.parametrize("weighting", [True, False])

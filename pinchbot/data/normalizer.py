@@ -121,10 +121,12 @@ class Normalizer:
         """(..., 7) or (..., 8) normalised -> physical (gamma unchanged). numpy or torch."""
         return self._affine(a, forward=False)
 
-    def normalize_chunk(self, chunk, prev):
+    def normalize_chunk(self, chunk, prev, direction=None):
         """A chunk (..., H, 7|8) physical and the action before it, ``prev`` (..., 7|8) physical ->
         the normalised chunk. As :meth:`normalize_action` but in the "polar-step" frame, where phi
-        is each action's step from the one before (``frames.phi_steps``), scaled by phi's range."""
+        is each action's step from the one before (``frames.phi_steps``), scaled by phi's range;
+        with ``direction`` (...,) of +-1 (``policy.ring_direction``: the way the last step went,
+        ``frames.ring_direction``) the steps are counted in that direction."""
         if self.action_frame != "polar-step":
             return self.normalize_action(chunk)
         out = self._affine(chunk, forward=True)
@@ -132,15 +134,20 @@ class Normalizer:
         steps = phi_steps(
             polar_angle_deg(chunk[..., 0], chunk[..., 1]), polar_angle_deg(prev[..., 0], prev[..., 1])
         )
+        if direction is not None:
+            steps = steps * direction[..., None]
         out[..., 1] = steps / half[1]
         return out
 
-    def unnormalize_chunk(self, chunk, prev):
+    def unnormalize_chunk(self, chunk, prev, direction=None):
         """Inverse of :meth:`normalize_chunk` (physical actions, Rz in the executable window)."""
         if self.action_frame != "polar-step":
             return self.unnormalize_action(chunk)
         off, half = self._stats_like(chunk, "action")
-        phi = phi_from_steps(chunk[..., 1] * half[1], polar_angle_deg(prev[..., 0], prev[..., 1]))
+        steps = chunk[..., 1] * half[1]
+        if direction is not None:
+            steps = steps * direction[..., None]
+        phi = phi_from_steps(steps, polar_angle_deg(prev[..., 0], prev[..., 1]))
         absolute = chunk.clone() if type(chunk).__module__.startswith("torch") else np.array(chunk, copy=True)
         absolute[..., 1] = (phi - off[1]) / half[1]  # as an absolute polar angle, normalised
         return self.unnormalize_action(absolute)

@@ -33,7 +33,7 @@ import numpy as np
 from pinchbot.config import check
 from pinchbot.data.augmentation import canonical_angle_deg, n_rotations, rotate_actions, rotate_clouds_torch
 from pinchbot.data.normalizer import Normalizer, augmented_range
-from pinchbot.frames import HOME_ACTION, STAGE_CENTER_XY_M, array_module
+from pinchbot.frames import HOME_ACTION, STAGE_CENTER_XY_M, array_module, polar_angle_deg, ring_direction
 
 
 @dataclass
@@ -110,11 +110,18 @@ class TrainingSampler:
         device="cpu",
         seed: int = 0,
         canonical: bool = False,
+        ring_direction: bool = False,
     ):
         import torch
 
         self.cfg = cfg or SamplerConfig()
         self.canonical = bool(canonical)
+        self.ring_direction = bool(ring_direction)
+        if self.ring_direction and normalizer.action_frame != "polar-step":
+            raise ValueError(
+                f"TrainingSampler: ring_direction needs the polar-step action frame, the normaliser's is "
+                f"{normalizer.action_frame!r}"
+            )
         self.normalizer = normalizer
         self.device = torch.device(device)
         episodes = list(episodes)
@@ -241,12 +248,20 @@ class TrainingSampler:
         chunk = self.actions[a0[:, None] + a_idx]  # (B, H, 7)
         both = rotate_actions(torch.cat([chunk, prev[:, None]], dim=1), angles)
         gamma = self._gamma(a_idx, T)
-        chunk_norm = self.normalizer.normalize_chunk(both[:, :-1], both[:, -1])
+        direction = None
+        if self.ring_direction:
+            before = torch.where((t > 1)[:, None], self.actions[a0 + torch.clamp(t - 2, min=0)], self._home)
+            direction = ring_direction(
+                polar_angle_deg(prev[:, 0], prev[:, 1]), polar_angle_deg(before[:, 0], before[:, 1])
+            )
+        chunk_norm = self.normalizer.normalize_chunk(both[:, :-1], both[:, -1], direction)
         action = torch.cat([chunk_norm, gamma[..., None]], dim=-1)
         prev = self.normalizer.normalize_prev_action(both[:, -1])
         prev_action = torch.cat([prev, torch.full((b, 1), -1.0, device=dev)], dim=-1)
 
         out = {"state": clouds[:b], "goal": clouds[b : 2 * b], "prev_action": prev_action, "action": action}
+        if direction is not None:
+            out["direction"] = direction[:, None]
         if self.cfg.conditioning == "subgoal":
             out["subgoals"] = clouds[2 * b :].reshape(b, self.cfg.n_subgoals, *clouds.shape[1:])
         return {k: v.to(torch.float32).contiguous() for k, v in out.items()}

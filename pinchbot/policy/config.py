@@ -94,6 +94,7 @@ class PolicyConfig:
     shape_features: bool = False
     sector_features: int = 0
     canonical_rotation: bool = False
+    ring_direction: bool = False
     subgoal_weighting: bool = True
     subgoal_discount: float = 0.9
     n_action_steps: int = 4
@@ -174,6 +175,14 @@ class PolicyConfig:
         check(
             isinstance(self.canonical_rotation, bool),
             f"policy.canonical_rotation must be true or false, got {self.canonical_rotation!r}",
+        )
+        check(
+            isinstance(self.ring_direction, bool),
+            f"policy.ring_direction must be true or false, got {self.ring_direction!r}",
+        )
+        check(
+            not self.ring_direction or self.action_frame == "polar-step",
+            f"policy.ring_direction needs policy.action_frame: polar-step, got {self.action_frame!r}",
         )
         check(
             isinstance(self.subgoal_weighting, bool),

@@ -32,16 +32,21 @@ def chunk_errors(policy, episodes, sampler_config: SamplerConfig, states: int | 
     """
     episodes = list(episodes)
     states = min(ep.length for ep in episodes) if states is None else int(states)
-    sampler = TrainingSampler(episodes, policy.normalizer, sampler_config)
+    sampler = TrainingSampler(
+        episodes, policy.normalizer, sampler_config, ring_direction=policy.cfg.ring_direction
+    )
     errors = np.zeros((len(episodes), states))
     start = 0
     for k, ep in enumerate(episodes):
         if states > ep.length:
             raise ValueError(f"chunk_errors: episode {k} has {ep.length} states, fewer than {states}")
+        policy.reset()  # the episode's own history (``policy.ring_direction`` remembers one action)
         for t in range(states):
             target = sampler.get_batch([start + t])["action"][0].numpy()
             obs = demonstration_observation(ep, t)
-            pred = policy.normalizer.normalize_chunk(policy.predict_chunk(obs), obs["agent_pos"])
+            chunk = policy.predict_chunk(obs)
+            pred = policy.normalizer.normalize_chunk(chunk, obs["agent_pos"], policy.direction_of(obs))
             errors[k, t] = float(np.abs(pred - target).mean())
+            policy.terminate(chunk[0], obs)
         start += ep.length
     return errors

@@ -128,7 +128,7 @@ class PolicyModel(nn.Module):
         self.encoder = build_encoder(cfg.encoder)
         self.head = ProjectionHead(cfg.encoder.out_dim, cfg.embed_dim, *cfg.head_hidden)
         per_cloud = cfg.embed_dim + SHAPE_FEATURES * cfg.shape_features + cfg.sector_features
-        self.cond_dim = ACTION_DIM + self.n_clouds * per_cloud
+        self.cond_dim = ACTION_DIM + self.n_clouds * per_cloud + int(cfg.ring_direction)
         self.unet = ConditionalUnet1D(
             ACTION_DIM,
             self.cond_dim,
@@ -186,6 +186,10 @@ class PolicyModel(nn.Module):
             parts.append(shape_features(flat).reshape(b, -1))
         if self.cfg.sector_features:
             parts.append(sector_features(flat, self.cfg.sector_features).reshape(b, -1))
+        if self.cfg.ring_direction:
+            if "direction" not in batch:
+                raise ValueError("batch is missing 'direction' (B, 1), needed by policy.ring_direction")
+            parts.append(batch["direction"].to(prev.dtype))
         return torch.cat(parts, dim=-1)
 
     # ------------------------------------------------------------------ objectives

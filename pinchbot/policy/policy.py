@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from pinchbot.data.augmentation import canonical_angle_deg, rotate_actions, rotate_cloud_np
-from pinchbot.frames import ACTION_DIM, PHYSICAL_ACTION_DIM
+from pinchbot.frames import ACTION_DIM, HOME_ACTION, PHYSICAL_ACTION_DIM, polar_angle_deg, ring_direction
 from pinchbot.metrics import chamfer_mm
 from pinchbot.policy.modeling import PolicyModel, make_inference_scheduler
 from pinchbot.utils.io import validate_cloud
@@ -56,6 +56,7 @@ class PinchBotPolicy:
         self._queue: deque = deque()
         self._goal_cd_mm: list[float] = []  # CD of each observed state to the goal (plateau termination)
         self._point_choice: dict[int, np.ndarray] = {}
+        self._before_prev: np.ndarray | None = None  # the previous action one executed action ago
         self.generator = torch.Generator()
         self.seed = int(seed)
         self.reset(seed=self.seed)
@@ -65,6 +66,7 @@ class PinchBotPolicy:
         """Clear the action queue; with ``seed``, restart the sampling noise (None: keep the stream)."""
         self._queue.clear()
         self._goal_cd_mm.clear()
+        self._before_prev = None
         if seed is not None:
             self.seed = int(seed)
             self.generator.manual_seed(self.seed)
@@ -83,6 +85,8 @@ class PinchBotPolicy:
         per executed action, in order, by ``select_action`` and by anything else that executes chunks
         (the steering env)."""
         action = np.array(action, dtype=np.float64)
+        if self.cfg.ring_direction:
+            self._before_prev = self._previous_action(observation)
         if self.cfg.termination == "plateau":
             if "goal" not in observation:
                 raise ValueError("observation is missing 'goal', needed by policy.termination=plateau")
@@ -109,11 +113,30 @@ class PinchBotPolicy:
         world-frame actions (horizon, 8) float64: the action frame undone (in "polar-step" the phi steps
         summed from the observation's previous action) and, with ``policy.canonical_rotation``, the
         rotation the network saw the observation in."""
-        prev = np.asarray(observation["agent_pos"], dtype=np.float64).reshape(-1)[:PHYSICAL_ACTION_DIM]
+        prev = self._previous_action(observation)
         angle = self._canonical_angle(observation)
         seen_prev = rotate_actions(prev, angle) if angle else prev
-        out = self.normalizer.unnormalize_chunk(chunk.double().cpu().numpy(), seen_prev)
+        out = self.normalizer.unnormalize_chunk(
+            chunk.double().cpu().numpy(), seen_prev, self.direction_of(observation)
+        )
         return rotate_actions(out, -angle) if angle else out
+
+    @staticmethod
+    def _previous_action(observation: dict) -> np.ndarray:
+        return np.asarray(observation["agent_pos"], dtype=np.float64).reshape(-1)[:PHYSICAL_ACTION_DIM].copy()
+
+    def direction_of(self, observation: dict):
+        """With ``policy.ring_direction``: +-1 (array of shape ()), the way round the stage axis the step
+        to the observation's previous action went from the one before it (the previous action
+        ``terminate`` was shown; the home pose at the first two actions of an episode); else None."""
+        if not self.cfg.ring_direction:
+            return None
+        prev = self._previous_action(observation)
+        before = self._before_prev if self._before_prev is not None else HOME_ACTION[:PHYSICAL_ACTION_DIM]
+        return np.asarray(
+            ring_direction(polar_angle_deg(prev[0], prev[1]), polar_angle_deg(before[0], before[1])),
+            dtype=np.float64,
+        )
 
     def _canonical_angle(self, observation: dict) -> float:
         """With ``policy.canonical_rotation``: the rotation about the stage axis that puts the previous
@@ -184,6 +207,8 @@ class PinchBotPolicy:
             "state": t(self._cloud(obs["point_cloud"], "observation point_cloud", angle)),
             "prev_action": t(self.normalizer.normalize_prev_action(prev)),
         }
+        if self.cfg.ring_direction:
+            batch["direction"] = t([self.direction_of(obs)])
         if self.conditioning == "goal":
             if "goal" not in obs:
                 raise ValueError(

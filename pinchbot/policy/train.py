@@ -212,6 +212,7 @@ def train_policy(
         device=device,
         seed=tc.seed,
         canonical=cfg.policy.canonical_rotation,
+        ring_direction=cfg.policy.ring_direction,
     )
     samples_per_epoch = len(episodes) * sampler.n_rotations
     total = tc.total_steps(samples_per_epoch, accelerator.num_processes)
