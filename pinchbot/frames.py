@@ -155,9 +155,9 @@ def phi_steps(phi_deg, prev_phi_deg):
 
 def ring_direction(phi_deg, before_phi_deg):
     """Which way round the stage axis the step from polar angle ``before_phi_deg`` to ``phi_deg``
-    (...,) [deg] goes: +1 (counter-clockwise, or no step) or -1, as floats. numpy or torch."""
-    xp = array_module(phi_deg)
-    step = xp.remainder(phi_deg - before_phi_deg + 180.0, 360.0) - 180.0
+    (...,) [deg] goes: +1 (counter-clockwise, or no step) or -1, as floats; the sign of that
+    :func:`phi_steps` step. numpy or torch."""
+    step = phi_steps(phi_deg[..., None], before_phi_deg)[..., 0]
     return 1.0 - 2.0 * (step < 0)
 
 
