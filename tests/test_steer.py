@@ -85,20 +85,31 @@ def test_ddim_sampling_from_given_noise_equals_sampling_from_the_generator_that_
         policy.model.sample(cond, policy.scheduler, None, noise=noise[:, :3])
 
 
-def test_the_compiled_decoder_computes_the_eager_unets_chunks_bit_for_bit(base_run):
-    from pinchbot.policy.steered import steered_from_base
+def test_the_onnx_decoder_computes_the_eager_unets_chunks_and_without_onnx_runtime_decode_is_eager(
+    base_run, monkeypatch
+):
+    from pinchbot.policy.steered import OnnxUNet, steered_from_base
 
+    pytest.importorskip("onnxruntime")
     policy = steered_from_base(load_policy(base_run), None, max_sigma=1.5)
+    assert isinstance(policy.decoder(), OnnxUNet)
     gen = torch.Generator().manual_seed(3)
     for _ in range(3):
         cond = torch.randn(1, policy.obs_dim, generator=gen)
         action = torch.rand(1, policy.horizon, 8, generator=gen) * 2 - 1
         noise = 1.5 * action
         eager = policy.model.sample(cond, policy.scheduler, None, noise=noise)
-        compiled = policy.model.sample(cond, policy.scheduler, None, noise=noise, unet=policy.decoder())
-        assert torch.equal(eager, compiled)
+        onnx = policy.model.sample(cond, policy.scheduler, None, noise=noise, unet=policy.decoder())
+        assert not torch.equal(eager, noise) and onnx.shape == eager.shape
+        torch.testing.assert_close(onnx, eager, atol=2e-5, rtol=0)
         chunk = policy.decode(cond[0].numpy(), action.reshape(-1).numpy(), {"agent_pos": HOME_ACTION})
-        np.testing.assert_array_equal(chunk, policy.normalizer.unnormalize_action(eager[0].double().numpy()))
+        np.testing.assert_array_equal(chunk, policy.normalizer.unnormalize_action(onnx[0].double().numpy()))
+    # Without ONNX Runtime the decode is the eager U-Net's, bit for bit.
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)
+    plain = steered_from_base(load_policy(base_run), None, max_sigma=1.5)
+    assert plain.decoder() is None
+    chunk = plain.decode(cond[0].numpy(), action.reshape(-1).numpy(), {"agent_pos": HOME_ACTION})
+    np.testing.assert_array_equal(chunk, plain.normalizer.unnormalize_action(eager[0].double().numpy()))
 
 
 def test_a_steering_run_loads_as_a_steered_policy_whose_noise_is_the_sac_actors(steered_run, base_run):
@@ -144,15 +155,57 @@ def test_a_killed_steering_run_continues_from_its_checkpoint_to_the_uninterrupte
     proc.wait()
     assert state.exists(), proc.stderr.read().decode()[-2000:]
     assert not (out / "run.json").exists(), "the run finished before it could be killed"
-    messages = []
-    summary = steer(base_run, out, _cfg(), progress=messages.append)
+    messages = []  # resumed with the env in this process (the run began with it in a worker)
+    summary = steer(base_run, out, _cfg(env_worker=False), progress=messages.append)
     assert any("resuming" in m for m in messages)
     assert summary["steps"] == STEER_ARGS["steps"]
+    assert 0 < summary["simulator_share"] < 1
     a, _ = load_weights(Path(steered_run) / "actor.safetensors")
     b, _ = load_weights(out / "actor.safetensors")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     strip = lambda p: [line.rsplit(",", 1)[0] for line in (p / "log.csv").read_text().splitlines()]  # noqa: E731
     assert strip(Path(steered_run)) == strip(out)  # every episode but its wall time
+
+
+def test_the_env_in_a_worker_process_and_in_this_one_give_the_same_steering_run(
+    steered_run, base_run, tmp_path
+):
+    from pinchbot.steer.train import SAC_STATE, STATE_DIR
+    from pinchbot.utils.checkpoint import load_state
+
+    assert SteerConfig().env_worker and _cfg().env_worker  # steered_run's env ran in a worker process
+    out = tmp_path / "here"
+    steer(base_run, out, _cfg(env_worker=False), progress=lambda s: None)
+    # One gradient step before every transition after learning_starts (taken while the worker steps).
+    for run in (Path(steered_run), out):
+        state, meta = load_state(run / STATE_DIR / SAC_STATE)
+        assert state["n_updates"] == STEER_ARGS["steps"] - STEER_ARGS["learning_starts"] - 1
+        assert meta["pinches"] > STEER_ARGS["steps"]
+    a, _ = load_weights(Path(steered_run) / "actor.safetensors")
+    b, _ = load_weights(out / "actor.safetensors")
+    init = _make_untrained_actor(base_run)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], init[k]) for k in a)  # it trained
+    strip = lambda p: [line.rsplit(",", 1)[0] for line in (p / "log.csv").read_text().splitlines()]  # noqa: E731
+    assert strip(Path(steered_run)) == strip(out)
+
+
+def test_a_worker_that_cannot_build_the_env_is_reported_in_one_line(tmp_path):
+    from pinchbot.steer.vec import steer_vec_env
+
+    with pytest.raises(RuntimeError, match="worker process died"):
+        steer_vec_env(tmp_path / "missing", [], _cfg())
+
+
+def _make_untrained_actor(base_run) -> dict:
+    """The SAC actor's weights at step 0 of a run of ``_cfg()`` (SB3 initialises them from the seed)."""
+    from pinchbot.policy.steered import steered_from_base
+    from pinchbot.steer.env import NoiseSteeringEnv, SteerGoal
+    from pinchbot.steer.train import _actor_state, _make_sac
+
+    goal = SteerGoal(6.0, 0.06, demonstrate(0.06, 0.08, seed=1).clouds[-1])
+    env = NoiseSteeringEnv(steered_from_base(load_policy(base_run), None, 1.5), [goal], rollout=ROLLOUT)
+    return _actor_state(_make_sac(env, _cfg()))
 
 
 def test_steering_into_a_folder_of_other_settings_is_refused(steered_run, base_run, tmp_path):

@@ -57,6 +57,43 @@ class NoiseActor(nn.Module):
         return torch.tanh(self.mu(self.latent_pi(cond)))
 
 
+class OnnxUNet:
+    """``OnnxUNet(unet, horizon, cond_dim)``: a ``ConditionalUnet1D`` exported to ONNX (in memory) and run
+    by ONNX Runtime on one CPU thread (the same numbers at any core count), for batches of one; called
+    like the U-Net: (sample (1, horizon, 8), timestep, cond (1, cond_dim)) -> (1, horizon, 8) tensor.
+    Needs ``onnx`` (the export) and ``onnxruntime`` (``pinchbot[rl]``); ImportError without them."""
+
+    def __init__(self, unet: nn.Module, horizon: int, cond_dim: int):
+        import io
+
+        import onnx  # noqa: F401  (torch's exporter needs it; fail here, before exporting)
+        import onnxruntime
+
+        x, c = torch.zeros(1, horizon, ACTION_DIM), torch.zeros(1, cond_dim)
+        buf = io.BytesIO()
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the exporter's tracer and deprecation notes
+            torch.onnx.export(
+                unet.eval().cpu(),
+                (x, torch.zeros(1, dtype=torch.long), c),
+                buf,
+                input_names=["sample", "timestep", "cond"],
+                output_names=["eps"],
+                dynamo=False,
+            )
+        opts = onnxruntime.SessionOptions()
+        opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+        self.session = onnxruntime.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+
+    def __call__(self, sample: torch.Tensor, timestep, cond: torch.Tensor) -> torch.Tensor:
+        feeds = {
+            "sample": sample.detach().cpu().numpy().astype(np.float32, copy=False),
+            "timestep": np.asarray(timestep, dtype=np.int64).reshape(1),
+            "cond": cond.detach().cpu().numpy().astype(np.float32, copy=False),
+        }
+        return torch.from_numpy(self.session.run(None, feeds)[0])
+
+
 class SteeredPolicy(PinchBotPolicy):
     """``PinchBotPolicy`` whose chunks start from the actor's noise; ``actor=None``: the base's own noise.
 
@@ -97,26 +134,19 @@ class SteeredPolicy(PinchBotPolicy):
         return self.to_physical(chunk, observation)
 
     def decoder(self):
-        """The denoising network ``decode`` runs: for a diffusion policy, the base's U-Net traced and
-        frozen by TorchScript for batches of one (once, on the first call), which computes the same
-        floats (``tests/test_steer.py``) in about 0.6x the time (most of an eager call is Python
-        dispatch of small layers; ``benchmarks/bench_steer.py``), after a one-time ~0.3 s of tracing
-        and optimisation on the first call. The frozen copy keeps the weights
-        of that first call: the base policy is frozen while it is steered. ``None`` (the model's
-        own U-Net) for a regression policy."""
-        if self._decoder is None and self.cfg.objective == "diffusion":
-            x = torch.zeros(1, self.horizon, ACTION_DIM, device=self.device)
-            c = torch.zeros(1, self.obs_dim, device=self.device)
-            t = self.scheduler.timesteps[0].to(self.device)
-            with torch.no_grad(), warnings.catch_warnings():
-                warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                warnings.simplefilter("ignore", DeprecationWarning)  # TorchScript (torch >= 2.10)
-                try:
-                    traced = torch.jit.trace(self.model.unet.eval(), (x, t, c), check_trace=False)
-                    self._decoder = torch.jit.freeze(traced)
-                except (RuntimeError, AttributeError):  # a torch without TorchScript: the eager U-Net
-                    self._decoder = self.model.unet
-        return self._decoder
+        """The denoising network ``decode`` runs. For a diffusion policy on the CPU with ONNX Runtime
+        installed (``pinchbot[rl]``): the base's U-Net exported to ONNX once, on the first call
+        (:class:`OnnxUNet`), which runs a batch of one in about half the time of the eager U-Net (most of
+        an eager call is the dispatch of small layers; ``benchmarks/bench_steer.py``) and agrees with it
+        to ~1e-6 (``tests/test_steer.py``); the exported copy keeps the weights of that first call (the
+        base policy is frozen while it is steered). Otherwise (no ONNX Runtime, a GPU, a regression
+        policy) ``None``: the model's own U-Net."""
+        if self._decoder is None and self.cfg.objective == "diffusion" and self.device.type == "cpu":
+            try:
+                self._decoder = OnnxUNet(self.model.unet, self.horizon, self.obs_dim)
+            except ImportError:
+                self._decoder = False
+        return self._decoder or None
 
     def act(self, cond) -> np.ndarray:
         """The actor's deterministic action (horizon*8,) in [-1, 1] for a condition vector."""

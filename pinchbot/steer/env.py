@@ -20,6 +20,7 @@ Episodes are numbered: episode ``e`` draws its goal (diameter, variant) and cyli
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -56,7 +57,7 @@ class NoiseSteeringEnv(gym.Env):
     policy: a ``SteeredPolicy`` (its actor is unused; its model decodes the noise). goals: list of
     :class:`SteerGoal`. ``info`` at an episode's end has ``final_cd_mm``, ``n_actions``,
     ``stopped`` (gamma), ``torn``, ``episode_index`` and ``episode_return``; ``pinches`` counts every
-    executed action so far.
+    executed action so far, ``sim_s`` the wall seconds spent in PinchPot-v0's steps and resets.
     """
 
     metadata = {"render_modes": []}
@@ -75,7 +76,24 @@ class NoiseSteeringEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (policy.action_dim,), np.float32)
         self.next_episode = 0
         self.pinches = 0
+        self.sim_s = 0.0
         self._obs = None
+
+    def counters(self) -> dict:
+        """Where the env stands: ``actions`` executed in this episode, ``episode`` (the current one),
+        ``next_episode``, ``pinches`` and ``sim_s`` so far (what a checkpoint saves; read across a
+        worker process)."""
+        return {
+            "actions": self._n if self._obs is not None else 0,
+            "episode": getattr(self, "episode", self.next_episode),
+            "next_episode": self.next_episode,
+            "pinches": self.pinches,
+            "sim_s": self.sim_s,
+        }
+
+    def set_counters(self, next_episode: int, pinches: int, sim_s: float = 0.0) -> None:
+        """Continue a checkpointed run: the next reset starts episode ``next_episode``."""
+        self.next_episode, self.pinches, self.sim_s = int(next_episode), int(pinches), float(sim_s)
 
     def episode_setup(self, episode: int) -> tuple[SteerGoal, int]:
         """(goal, env seed) of episode ``episode``."""
@@ -88,7 +106,9 @@ class NoiseSteeringEnv(gym.Env):
         self.episode = self.next_episode
         self.next_episode += 1
         goal, env_seed = self.episode_setup(self.episode)
+        t = time.perf_counter()
         obs, _ = self.sim.reset(seed=env_seed, options={"height_m": goal.height_m, "goal_cloud": goal.cloud})
+        self.sim_s += time.perf_counter() - t
         self.policy.reset(seed=env_seed)
         self._obs = obs
         self._goal = np.asarray(obs["goal"], dtype=np.float32)
@@ -110,7 +130,9 @@ class NoiseSteeringEnv(gym.Env):
             # The policy's own termination rule sets gamma, as in the rollout (its select_action).
             raw = self.policy.terminate(raw, self._obs, cd_mm=self._cd)
             proj = project_action(raw, self._cloud, step=self._n, cfg=r.projection)
+            t = time.perf_counter()
             obs, _rew, _term, _trunc, info = self.sim.step(proj.action)
+            self.sim_s += time.perf_counter() - t
             self._n += 1
             self.pinches += 1
             self._obs = obs

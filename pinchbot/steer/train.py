@@ -41,10 +41,9 @@ from pinchbot.config import check, from_dict, to_dict
 from pinchbot.control.rollout import RolloutConfig
 from pinchbot.frames import CYLINDER_HEIGHT_RANGE_M
 from pinchbot.policy import run_dir as rd
-from pinchbot.policy.loading import load_policy
-from pinchbot.policy.steered import ACTOR, STEER_SPEC, SteeredPolicy, steer_spec, steered_from_base
+from pinchbot.policy.steered import ACTOR, STEER_SPEC, steer_spec
 from pinchbot.sim.demonstrator import EXTRAPOLATED_RANGE_M, demonstrate
-from pinchbot.steer.env import NoiseSteeringEnv, RewardConfig, SteerGoal
+from pinchbot.steer.env import RewardConfig, SteerGoal
 from pinchbot.steer.log import plot_learning_curve, write_log
 from pinchbot.utils.checkpoint import load_state, save_state, save_weights
 from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
@@ -65,7 +64,9 @@ class SteerConfig:
     heights_m: initial cylinders; goal_variants: demonstrator goals per (goal, height).
     steps: SAC transitions in all; max_sigma: noise bound in standard deviations (DSRL's action
     magnitude); net_arch / activation: actor and critic MLPs. learning_starts: uniform random noise
-    first. checkpoint_every: episodes between checkpoints.
+    first. checkpoint_every: episodes between checkpoints. env_worker: the env (decode + simulator) in
+    a worker process, SAC's gradient steps in this one at the same time (the same numbers as in one
+    process, ``pinchbot.steer.vec``; faster on two or more cores).
     """
 
     goals_cm: tuple = (6.0,)
@@ -83,6 +84,7 @@ class SteerConfig:
     tau: float = 0.005
     gradient_steps: int = 1
     checkpoint_every: int = 5
+    env_worker: bool = True
     reward: RewardConfig = field(default_factory=RewardConfig)
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
 
@@ -151,8 +153,15 @@ def _sha(path: Path) -> str:
 
 
 def _make_sac(env, cfg: SteerConfig):
+    """SB3 SAC on ``env`` (a ``NoiseSteeringEnv`` or the loop's ``steer_vec_env``), its gradient steps
+    taken by the env wrapper while the env steps (``pinchbot.steer.vec``), after ``learning_starts``
+    transitions as SB3's own loop would."""
     _sb3()
     from stable_baselines3 import SAC
+
+    from pinchbot.steer.vec import UpdateWhileStepping, wrap
+
+    env = env if isinstance(env, UpdateWhileStepping) else wrap(env)
 
     class CheckpointedSAC(SAC):
         """SAC calling ``checkpoint_hook(self)`` between loop iterations (after the last update)."""
@@ -164,7 +173,7 @@ def _make_sac(env, cfg: SteerConfig):
                 self.checkpoint_hook(self)
             return super().collect_rollouts(*args, **kwargs)
 
-    return CheckpointedSAC(
+    model = CheckpointedSAC(
         "MlpPolicy",
         env,
         learning_rate=cfg.learning_rate,
@@ -174,7 +183,7 @@ def _make_sac(env, cfg: SteerConfig):
         tau=cfg.tau,
         gamma=cfg.discount,
         train_freq=1,
-        gradient_steps=cfg.gradient_steps,
+        gradient_steps=0,  # taken by env.update instead
         policy_kwargs=dict(
             net_arch=list(cfg.net_arch),
             activation_fn=torch.nn.ReLU if cfg.activation == "relu" else torch.nn.Tanh,
@@ -183,6 +192,14 @@ def _make_sac(env, cfg: SteerConfig):
         device="cpu",
         verbose=0,
     )
+
+    def update():
+        if model.num_timesteps > model.learning_starts:
+            model.train(gradient_steps=cfg.gradient_steps, batch_size=cfg.batch_size)
+            model.policy.set_training_mode(False)
+
+    env.update = update
+    return model
 
 
 def _sac_state(model) -> dict:
@@ -244,11 +261,11 @@ def _actor_state(model) -> dict:
     return {k: v for k, v in model.actor.state_dict().items() if k.startswith(("latent_pi.", "mu."))}
 
 
-def _write_actor(out: Path, model, cfg: SteerConfig, steered: SteeredPolicy, base_sha: str, step: int):
+def _write_actor(out: Path, model, cfg: SteerConfig, base_sha: str, step: int):
     save_weights(out / ACTOR, _actor_state(model), {"num_timesteps": step})
+    obs_dim, action_dim = model.observation_space.shape[0], model.action_space.shape[0]
     atomic_write_json(
-        out / STEER_SPEC,
-        steer_spec(steered.obs_dim, steered.action_dim, cfg.max_sigma, cfg.net_arch, cfg.activation),
+        out / STEER_SPEC, steer_spec(obs_dim, action_dim, cfg.max_sigma, cfg.net_arch, cfg.activation)
     )
     import yaml
 
@@ -282,7 +299,9 @@ def steer(base_run: str | Path, out_dir: str | Path, cfg: SteerConfig | None = N
         raise ValueError(f"{base_run}: is itself a steering run; steer a `pinchbot train` run")
     out.mkdir(parents=True, exist_ok=True)
     marker = out / "steer_config.json"
-    wanted = {"config": asdict(cfg), "base": str(base_run.resolve())}
+    # env_worker changes where the env runs, not the numbers: a run may resume either way.
+    settings = {k: v for k, v in asdict(cfg).items() if k != "env_worker"}
+    wanted = {"config": settings, "base": str(base_run.resolve())}
     if marker.exists():
         if read_json(marker) != json_roundtrip(wanted):
             raise ValueError(f"{out}: holds a steering run with other settings or base (see {marker})")
@@ -299,9 +318,17 @@ def steer(base_run: str | Path, out_dir: str | Path, cfg: SteerConfig | None = N
 
 
 def _steer(base_run: Path, out: Path, cfg: SteerConfig, progress) -> dict:
+    from pinchbot.steer.vec import steer_vec_env
+
     base_sha = _copy_base(base_run, out)
-    steered = steered_from_base(load_policy(base_run, seed=cfg.seed), None, cfg.max_sigma)
-    env = NoiseSteeringEnv(steered, training_goals(cfg, out / "goals"), cfg.seed, cfg.rollout, cfg.reward)
+    env = steer_vec_env(base_run, training_goals(cfg, out / "goals"), cfg)
+    try:
+        return _learn(env, out, cfg, base_sha, progress)
+    finally:
+        env.close()
+
+
+def _learn(env, out: Path, cfg: SteerConfig, base_sha: str, progress) -> dict:
     model = _make_sac(env, cfg)
     state_dir = out / STATE_DIR
     log, wall0 = [], 0.0
@@ -309,9 +336,9 @@ def _steer(base_run: Path, out: Path, cfg: SteerConfig, progress) -> dict:
         state, meta = load_state(state_dir / SAC_STATE)
         _load_buffer(state_dir / meta["replay"], model.replay_buffer)
         _restore_sac(model, state)
-        env.next_episode, env.pinches, wall0 = meta["next_episode"], meta["pinches"], meta["wall_s"]
-        log = list(meta["log"])
-        progress(f"steer: resuming {out} at step {model.num_timesteps} (episode {env.next_episode})")
+        env.env_method("set_counters", meta["next_episode"], meta["pinches"], meta.get("sim_s", 0.0))
+        wall0, log = meta["wall_s"], list(meta["log"])
+        progress(f"steer: resuming {out} at step {model.num_timesteps} (episode {meta['next_episode']})")
     t0 = time.perf_counter()
 
     def wall() -> float:
@@ -320,18 +347,22 @@ def _steer(base_run: Path, out: Path, cfg: SteerConfig, progress) -> dict:
     last = {"episodes": len(log)}
 
     def checkpoint(m, force=False):
-        if not force and (env._n != 0 or len(log) - last["episodes"] < cfg.checkpoint_every):
+        if not force and len(log) - last["episodes"] < cfg.checkpoint_every:
+            return
+        counters = env.env_method("counters")[0]
+        if not force and counters["actions"] != 0:
             return
         state_dir.mkdir(exist_ok=True)
         # At a boundary the env has already begun the next episode: a resume replays its reset.
-        next_ep = env.episode if env._n == 0 else env.next_episode
+        next_ep = counters["episode"] if counters["actions"] == 0 else counters["next_episode"]
         # The replay buffer goes to a file of its own step; the SAC state, written last and atomically,
         # names it and holds the episode log, so a kill at any moment leaves one consistent checkpoint.
         replay = f"replay_{int(m.num_timesteps):08d}.npz"
         _save_buffer(state_dir / replay, m.replay_buffer)
         meta = {
             "next_episode": next_ep,
-            "pinches": env.pinches,
+            "pinches": counters["pinches"],
+            "sim_s": counters["sim_s"],
             "wall_s": wall(),
             "replay": replay,
             "log": log,
@@ -341,7 +372,7 @@ def _steer(base_run: Path, out: Path, cfg: SteerConfig, progress) -> dict:
             if old.name != replay:
                 old.unlink()
         write_log(out, log)
-        _write_actor(out, m, cfg, steered, base_sha, int(m.num_timesteps))
+        _write_actor(out, m, cfg, base_sha, int(m.num_timesteps))
         last["episodes"] = len(log)
 
     from stable_baselines3.common.callbacks import BaseCallback
@@ -381,12 +412,15 @@ def _steer(base_run: Path, out: Path, cfg: SteerConfig, progress) -> dict:
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=EpisodeLog(), reset_num_timesteps=False)
     checkpoint(model, force=True)
+    counters = env.env_method("counters")[0]
     summary = {
         "steps": int(model.num_timesteps),
         "episodes": len(log),
-        "pinches": int(env.pinches),
+        "pinches": int(counters["pinches"]),
         "wall_s": wall(),
-        "pinches_per_s": env.pinches / max(wall(), 1e-9),
+        "pinches_per_s": counters["pinches"] / max(wall(), 1e-9),
+        # the loop's pinch rate over the simulator's own on the same pinches (1: nothing else waits)
+        "simulator_share": counters["sim_s"] / max(wall(), 1e-9),
     }
     atomic_write_json(out / "run.json", summary)
     plot_learning_curve(out)

@@ -1,0 +1,81 @@
+"""The steering loop's vectorised env (Stable-Baselines3): one :class:`NoiseSteeringEnv`, in this process
+or in a worker process, with SAC's gradient step taken while the env steps.
+
+One transition of the loop is SAC choosing a noise (this process), then the env decoding it and
+simulating up to 4 pinches (``NoiseSteeringEnv.step``), then one gradient step. The env's part does not
+need the gradient step and the gradient step does not need the env's: :class:`UpdateWhileStepping`
+takes the step between sending the actions and receiving the results, so with the env in a worker
+(``SteerConfig.env_worker``, ``SubprocVecEnv``) the two run at once on two cores. The gradient step
+then samples from the replay buffer as it stands before the transition being simulated, and the
+action of that transition was chosen by the actor before the step: the actor acting is one update
+behind the one SB3's own loop would act with. In this process (``DummyVecEnv``, which steps in
+``step_wait``) the same calls run in the same order one after the other, so both give the same numbers
+(``tests/test_steer.py``): the env draws only from its own seeded generators.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import torch
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnvWrapper
+
+from pinchbot.policy.loading import load_policy
+from pinchbot.policy.steered import steered_from_base
+from pinchbot.steer.env import NoiseSteeringEnv
+
+_DIED = "steer: the steering env's worker process died (its error is printed above)"
+
+
+def make_env(base_run: str, goals, seed: int, max_sigma: float, rollout, reward) -> NoiseSteeringEnv:
+    """The steering env of a run, its frozen policy loaded from ``base_run`` (in whichever process calls
+    it); single-threaded torch, as ``steer`` runs (same numbers at any core count). Its compiled
+    decoder is built here, once, rather than inside the first transition."""
+    torch.set_num_threads(1)
+    steered = steered_from_base(load_policy(base_run, seed=seed), None, max_sigma)
+    steered.decoder()
+    return NoiseSteeringEnv(steered, goals, seed, rollout, reward)
+
+
+class UpdateWhileStepping(VecEnvWrapper):
+    """``update()`` (set by the SAC that owns it) runs after a step's actions are sent and before its
+    results are received (see the module doc)."""
+
+    def __init__(self, venv, update=None):
+        super().__init__(venv)
+        self.update = update
+
+    def reset(self):
+        try:
+            return self.venv.reset()
+        except (EOFError, BrokenPipeError, ConnectionResetError) as e:
+            raise RuntimeError(_DIED) from e
+
+    def step_async(self, actions) -> None:
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        if self.update is not None:
+            self.update()
+        try:
+            return self.venv.step_wait()
+        except (EOFError, BrokenPipeError, ConnectionResetError) as e:
+            raise RuntimeError(_DIED) from e
+
+
+def steer_vec_env(base_run, goals, cfg) -> UpdateWhileStepping:
+    """The loop's env for a ``SteerConfig``: in a worker process when ``cfg.env_worker``, else here."""
+    fn = functools.partial(
+        make_env, str(base_run), list(goals), cfg.seed, cfg.max_sigma, cfg.rollout, cfg.reward
+    )
+    if not cfg.env_worker:
+        return UpdateWhileStepping(DummyVecEnv([fn]))
+    try:
+        return UpdateWhileStepping(SubprocVecEnv([fn]))
+    except (EOFError, BrokenPipeError, ConnectionResetError) as e:
+        raise RuntimeError(_DIED) from e
+
+
+def wrap(env: NoiseSteeringEnv) -> UpdateWhileStepping:
+    """An env built in this process, as the loop's env."""
+    return UpdateWhileStepping(DummyVecEnv([lambda: env]))
