@@ -220,7 +220,7 @@ def test_steering_into_a_folder_of_other_settings_is_refused(steered_run, base_r
 def test_steer_compare_pairs_base_and_steered_on_held_out_extrapolated_goals(steered_run, base_run, tmp_path):
     from pinchbot.pipeline.steering import compare_steering
 
-    policies = {"base": str(base_run), "steered": str(steered_run)}
+    policies = {"base": str(base_run), "steered": str(steered_run), "again": str(steered_run)}
     summary = compare_steering(
         policies,
         tmp_path,
@@ -234,7 +234,9 @@ def test_steer_compare_pairs_base_and_steered_on_held_out_extrapolated_goals(ste
     assert rows["base"]["n_actions"]["n"] == rows["steered"]["n_actions"]["n"] == 1
     assert rows["base"]["goal_diameter_mm"] == rows["steered"]["goal_diameter_mm"]  # the same goal
     assert rows["base"]["goal_diameter_mm"]["mean"] < 68.0  # outside the 7-12 cm demonstrations
+    assert [t["compared"] for t in summary["tests"]] == ["steered - base", "again - base"]  # each steered
     assert summary["tests"][0]["n_pairs"] == 1
+    assert summary["tests"][0]["mean_diff_cd_mm"] == summary["tests"][1]["mean_diff_cd_mm"]
     assert "| 6 | steered |" in (tmp_path / "steering.md").read_text()
 
 

@@ -118,8 +118,8 @@ def summarise(records: dict, names: list, goals_cm, runs: int) -> dict:
                 }
             )
     tests = []
-    if len(names) >= 2:
-        base, other = names[0], names[1]
+    base = names[0]
+    for other in names[1:]:
         for d in goals_cm:
             d = float(d)
             a = {r: final_metrics(records[(other, d, r)])["cd_mm"] for r in range(runs)}

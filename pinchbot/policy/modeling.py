@@ -232,7 +232,8 @@ class PolicyModel(nn.Module):
         or from ``noise`` (B, horizon, 8) when given (the latent action a steering actor picks), and
         denoise with ``scheduler`` (``make_inference_scheduler``; timesteps already set).
         Regression: one forward pass; ``scheduler`` and ``generator`` are unused. ``unet``: a
-        compiled copy of ``self.unet`` to denoise with (``SteeredPolicy.decode``'s); default this one.
+        callable standing in for ``self.unet`` (``SteeredPolicy.decoder``'s ONNX Runtime copy); default
+        this one.
         """
         if self.cfg.objective == "regression":
             return self.regress(cond)

@@ -41,7 +41,8 @@ def _steer(args) -> int:
     summary = steer(args.policy, args.out, cfg)
     print(
         f"steered {summary['steps']} replannings, {summary['episodes']} episodes, {summary['pinches']} "
-        f"simulator pinches in {summary['wall_s']:.0f} s ({summary['pinches_per_s']:.1f} pinches/s): "
+        f"simulator pinches in {summary['wall_s']:.0f} s ({summary['pinches_per_s']:.1f} pinches/s, "
+        f"{100 * summary['simulator_share']:.0f} % of the time in the simulator): "
         f"{args.out} (load with pinchbot.load_policy({str(args.out)!r}))"
     )
     return 0

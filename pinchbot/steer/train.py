@@ -27,6 +27,7 @@ exactly what the uninterrupted run would have done (episodes are numbered, every
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import random
 import shutil
@@ -45,6 +46,7 @@ from pinchbot.policy.steered import ACTOR, STEER_SPEC, steer_spec
 from pinchbot.sim.demonstrator import EXTRAPOLATED_RANGE_M, demonstrate
 from pinchbot.steer.env import RewardConfig, SteerGoal
 from pinchbot.steer.log import plot_learning_curve, write_log
+from pinchbot.steer.vec import as_loop_env, steer_vec_env
 from pinchbot.utils.checkpoint import load_state, save_state, save_weights
 from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
 
@@ -159,9 +161,7 @@ def _make_sac(env, cfg: SteerConfig):
     _sb3()
     from stable_baselines3 import SAC
 
-    from pinchbot.steer.vec import UpdateWhileStepping, wrap
-
-    env = env if isinstance(env, UpdateWhileStepping) else wrap(env)
+    env = as_loop_env(env)
 
     class CheckpointedSAC(SAC):
         """SAC calling ``checkpoint_hook(self)`` between loop iterations (after the last update)."""
@@ -318,14 +318,14 @@ def steer(base_run: str | Path, out_dir: str | Path, cfg: SteerConfig | None = N
 
 
 def _steer(base_run: Path, out: Path, cfg: SteerConfig, progress) -> dict:
-    from pinchbot.steer.vec import steer_vec_env
-
     base_sha = _copy_base(base_run, out)
     env = steer_vec_env(base_run, training_goals(cfg, out / "goals"), cfg)
     try:
         return _learn(env, out, cfg, base_sha, progress)
     finally:
-        env.close()
+        # after a Ctrl-C the worker has gone already: its pipe's error must not hide the interrupt
+        with contextlib.suppress(EOFError, BrokenPipeError, ConnectionResetError):
+            env.close()
 
 
 def _learn(env, out: Path, cfg: SteerConfig, base_sha: str, progress) -> dict:

@@ -3,9 +3,10 @@ or in a worker process, with SAC's gradient step taken while the env steps.
 
 One transition of the loop is SAC choosing a noise (this process), then the env decoding it and
 simulating up to 4 pinches (``NoiseSteeringEnv.step``), then one gradient step. The env's part does not
-need the gradient step and the gradient step does not need the env's: :class:`UpdateWhileStepping`
-takes the step between sending the actions and receiving the results, so with the env in a worker
-(``SteerConfig.env_worker``, ``SubprocVecEnv``) the two run at once on two cores. The gradient step
+need the gradient step and the gradient step does not need the env's: the wrapper
+(``update_while_stepping()``) takes the step between sending the actions and receiving the results,
+so with the env in a worker
+(``SteerConfig.env_worker``, SB3's ``SubprocVecEnv``) the two run at once on two cores. The gradient step
 then samples from the replay buffer as it stands before the transition being simulated, and the
 action of that transition was chosen by the actor before the step: the actor acting is one update
 behind the one SB3's own loop would act with. In this process (``DummyVecEnv``, which steps in
@@ -18,7 +19,6 @@ from __future__ import annotations
 import functools
 
 import torch
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnvWrapper
 
 from pinchbot.policy.loading import load_policy
 from pinchbot.policy.steered import steered_from_base
@@ -37,45 +37,59 @@ def make_env(base_run: str, goals, seed: int, max_sigma: float, rollout, reward)
     return NoiseSteeringEnv(steered, goals, seed, rollout, reward)
 
 
-class UpdateWhileStepping(VecEnvWrapper):
-    """``update()`` (set by the SAC that owns it) runs after a step's actions are sent and before its
-    results are received (see the module doc)."""
+@functools.cache
+def update_while_stepping():
+    """The class ``UpdateWhileStepping(venv, update=None)``, a Stable-Baselines3 ``VecEnvWrapper``:
+    ``update()`` (set by the SAC that owns it) runs after a step's actions are sent and before its
+    results are received (see the module doc). Built on first use: SB3 is the optional ``rl`` extra."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
 
-    def __init__(self, venv, update=None):
-        super().__init__(venv)
-        self.update = update
+    class UpdateWhileStepping(VecEnvWrapper):
+        def __init__(self, venv, update=None):
+            super().__init__(venv)
+            self.update = update
 
-    def reset(self):
-        try:
-            return self.venv.reset()
-        except (EOFError, BrokenPipeError, ConnectionResetError) as e:
-            raise RuntimeError(_DIED) from e
+        def reset(self):
+            try:
+                return self.venv.reset()
+            except (EOFError, BrokenPipeError, ConnectionResetError) as e:
+                raise RuntimeError(_DIED) from e
 
-    def step_async(self, actions) -> None:
-        self.venv.step_async(actions)
+        def step_async(self, actions) -> None:
+            self.venv.step_async(actions)
 
-    def step_wait(self):
-        if self.update is not None:
-            self.update()
-        try:
-            return self.venv.step_wait()
-        except (EOFError, BrokenPipeError, ConnectionResetError) as e:
-            raise RuntimeError(_DIED) from e
+        def step_wait(self):
+            if self.update is not None:
+                self.update()
+            try:
+                return self.venv.step_wait()
+            except (EOFError, BrokenPipeError, ConnectionResetError) as e:
+                raise RuntimeError(_DIED) from e
+
+    return UpdateWhileStepping
 
 
-def steer_vec_env(base_run, goals, cfg) -> UpdateWhileStepping:
-    """The loop's env for a ``SteerConfig``: in a worker process when ``cfg.env_worker``, else here."""
+def steer_vec_env(base_run, goals, cfg):
+    """The loop's env (an ``UpdateWhileStepping``) for a ``SteerConfig``: in a worker process when
+    ``cfg.env_worker``, else here."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    wrapper = update_while_stepping()
     fn = functools.partial(
         make_env, str(base_run), list(goals), cfg.seed, cfg.max_sigma, cfg.rollout, cfg.reward
     )
     if not cfg.env_worker:
-        return UpdateWhileStepping(DummyVecEnv([fn]))
+        return wrapper(DummyVecEnv([fn]))
     try:
-        return UpdateWhileStepping(SubprocVecEnv([fn]))
+        return wrapper(SubprocVecEnv([fn]))
     except (EOFError, BrokenPipeError, ConnectionResetError) as e:
         raise RuntimeError(_DIED) from e
 
 
-def wrap(env: NoiseSteeringEnv) -> UpdateWhileStepping:
-    """An env built in this process, as the loop's env."""
-    return UpdateWhileStepping(DummyVecEnv([lambda: env]))
+def as_loop_env(env):
+    """``env`` as the loop's env: unchanged if it is one, else a ``NoiseSteeringEnv`` built in this
+    process, wrapped."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    wrapper = update_while_stepping()
+    return env if isinstance(env, wrapper) else wrapper(DummyVecEnv([lambda: env]))
