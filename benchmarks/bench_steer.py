@@ -10,7 +10,8 @@ pinches through ``gym.make("PinchPot-v0")`` and the demonstrator's pinches with 
 this process. For the loop in one process it splits the CPU time into its parts (PinchPot-v0's steps,
 DDIM decode, SAC updates; a machine's load does not move these shares, unlike ratios between runs a
 minute apart), and times one transition's parts on their own. For the worker loop it gives the CPU
-time of both processes.
+time of both processes. For both, the share of the loop's wall time spent in PinchPot-v0's steps: the
+loop's pinch rate over the simulator's own on the same pinches, measured at the same moment.
 
 Run: .venv/bin/python benchmarks/bench_steer.py --policy RUN [--transitions 60]
 (single-threaded torch in each process, like ``pinchbot steer``; the load average is printed with the

@@ -136,7 +136,7 @@ class SteeredPolicy(PinchBotPolicy):
     def decoder(self):
         """The denoising network ``decode`` runs. For a diffusion policy on the CPU with ONNX Runtime
         installed (``pinchbot[rl]``): the base's U-Net exported to ONNX once, on the first call
-        (:class:`OnnxUNet`), which runs a batch of one in about half the time of the eager U-Net (most of
+        (:class:`OnnxUNet`), which runs a batch of one in 0.3-0.4x the time of the eager U-Net (most of
         an eager call is the dispatch of small layers; ``benchmarks/bench_steer.py``) and agrees with it
         to ~1e-6 (``tests/test_steer.py``); the exported copy keeps the weights of that first call (the
         base policy is frozen while it is steered). Otherwise (no ONNX Runtime, a GPU, a regression
