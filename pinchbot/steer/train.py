@@ -46,7 +46,7 @@ from pinchbot.policy.steered import ACTOR, STEER_SPEC, steer_spec
 from pinchbot.sim.demonstrator import EXTRAPOLATED_RANGE_M, demonstrate
 from pinchbot.steer.env import RewardConfig, SteerGoal
 from pinchbot.steer.log import plot_learning_curve, write_log
-from pinchbot.steer.vec import as_loop_env, steer_vec_env
+from pinchbot.steer.vec import PIPE_ERRORS, as_loop_env, steer_vec_env
 from pinchbot.utils.checkpoint import load_state, save_state, save_weights
 from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
 
@@ -324,7 +324,7 @@ def _steer(base_run: Path, out: Path, cfg: SteerConfig, progress) -> dict:
         return _learn(env, out, cfg, base_sha, progress)
     finally:
         # after a Ctrl-C the worker has gone already: its pipe's error must not hide the interrupt
-        with contextlib.suppress(EOFError, BrokenPipeError, ConnectionResetError):
+        with contextlib.suppress(*PIPE_ERRORS):
             env.close()
 
 

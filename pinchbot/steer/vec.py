@@ -16,6 +16,7 @@ behind the one SB3's own loop would act with. In this process (``DummyVecEnv``, 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 
 import torch
@@ -24,13 +25,24 @@ from pinchbot.policy.loading import load_policy
 from pinchbot.policy.steered import steered_from_base
 from pinchbot.steer.env import NoiseSteeringEnv
 
-_DIED = "steer: the steering env's worker process died (its error is printed above)"
+# What a call on the worker's pipe raises once the worker has gone.
+PIPE_ERRORS = (EOFError, BrokenPipeError, ConnectionResetError)
+
+
+@contextlib.contextmanager
+def _worker_death_reported():
+    """A call on a dead worker's pipe -> one line saying so (the worker's own error is on stderr)."""
+    try:
+        yield
+    except PIPE_ERRORS as e:
+        died = "steer: the steering env's worker process died (its error is printed above)"
+        raise RuntimeError(died) from e
 
 
 def make_env(base_run: str, goals, seed: int, max_sigma: float, rollout, reward) -> NoiseSteeringEnv:
     """The steering env of a run, its frozen policy loaded from ``base_run`` (in whichever process calls
-    it); single-threaded torch, as ``steer`` runs (same numbers at any core count). Its compiled
-    decoder is built here, once, rather than inside the first transition."""
+    it); single-threaded torch, as ``steer`` runs (same numbers at any core count). Its decoder (the
+    ONNX export) is built here, once, rather than inside the first transition."""
     torch.set_num_threads(1)
     steered = steered_from_base(load_policy(base_run, seed=seed), None, max_sigma)
     steered.decoder()
@@ -50,10 +62,8 @@ def update_while_stepping():
             self.update = update
 
         def reset(self):
-            try:
+            with _worker_death_reported():
                 return self.venv.reset()
-            except (EOFError, BrokenPipeError, ConnectionResetError) as e:
-                raise RuntimeError(_DIED) from e
 
         def step_async(self, actions) -> None:
             self.venv.step_async(actions)
@@ -61,10 +71,8 @@ def update_while_stepping():
         def step_wait(self):
             if self.update is not None:
                 self.update()
-            try:
+            with _worker_death_reported():
                 return self.venv.step_wait()
-            except (EOFError, BrokenPipeError, ConnectionResetError) as e:
-                raise RuntimeError(_DIED) from e
 
     return UpdateWhileStepping
 
@@ -80,10 +88,8 @@ def steer_vec_env(base_run, goals, cfg):
     )
     if not cfg.env_worker:
         return wrapper(DummyVecEnv([fn]))
-    try:
+    with _worker_death_reported():
         return wrapper(SubprocVecEnv([fn]))
-    except (EOFError, BrokenPipeError, ConnectionResetError) as e:
-        raise RuntimeError(_DIED) from e
 
 
 def as_loop_env(env):
