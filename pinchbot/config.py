@@ -164,3 +164,36 @@ def check(condition: bool, message: str) -> None:
     """Raise ``ConfigError(message)`` unless ``condition``; for ``__post_init__`` checks."""
     if not condition:
         raise ConfigError(message)
+
+
+# --- Field rules: a field's check as data ---------------------------------------------------------
+#
+# A rule is ``(requirement, ok)``: ``ok(value)`` says whether a value is allowed and ``requirement``
+# completes the sentence "SECTION.FIELD must be ___, got VALUE". A config class lists its rules in a
+# table ``{field: rule}`` and runs them with ``check_fields`` in its ``__post_init__``; checks that
+# relate two fields stay code beside it.
+
+Rule = tuple[str, typing.Callable[[Any], bool]]
+
+
+def is_positive_int(value) -> bool:
+    """An int > 0 (not a bool, which Python counts as an int)."""
+    return isinstance(value, int) and not isinstance(value, bool) and value > 0
+
+
+TRUE_OR_FALSE: Rule = ("true or false", lambda v: isinstance(v, bool))
+POSITIVE_INT: Rule = ("a positive integer", is_positive_int)
+
+
+def one_of(choices) -> Rule:
+    """The rule "one of ``choices``" (a tuple of allowed values, as the message shows them)."""
+    choices = tuple(choices)
+    return (f"one of {choices}", lambda v: v in choices)
+
+
+def check_fields(cfg: Any, section: str, rules: dict[str, Rule]) -> None:
+    """Run ``rules`` on ``cfg``'s fields in the table's order; the first broken one raises
+    ``ConfigError("SECTION.FIELD must be REQUIREMENT, got VALUE")``."""
+    for name, (requirement, ok) in rules.items():
+        value = getattr(cfg, name)
+        check(ok(value), f"{section}.{name} must be {requirement}, got {value!r}")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from pinchbot.config import check
+from pinchbot.config import POSITIVE_INT, TRUE_OR_FALSE, check, check_fields, is_positive_int, one_of
 from pinchbot.frames import ACTION_FRAMES
 from pinchbot.models.encoders import EncoderConfig
 from pinchbot.models.unet import UNET_PRESETS
@@ -22,6 +22,48 @@ TERMINATIONS = ("chunk", "plateau")
 SAMPLE_REDUCTIONS = ("medoid", "mean")
 INFERENCE_SCHEDULERS = ("ddpm", "ddim")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
+
+
+def _widths(least: int, most: int | None = None):
+    def ok(v) -> bool:
+        return least <= len(v) <= (most or len(v)) and all(is_positive_int(w) for w in v)
+
+    return ok
+
+
+# "policy.FIELD must be REQUIREMENT, got VALUE" (``pinchbot.config.check_fields``), one row per field
+# that is checked on its own, in the order of the fields; ``PolicyConfig.__post_init__`` adds the
+# encoder section, the U-Net preset, and the checks that relate two fields.
+FIELD_RULES = {
+    "objective": one_of(OBJECTIVES),
+    "pretrained": ("a path or null", lambda v: v is None or (isinstance(v, str) and v.strip() != "")),
+    "freeze_encoder": TRUE_OR_FALSE,
+    "embed_dim": POSITIVE_INT,
+    "head_hidden": ("two positive widths", _widths(2, 2)),
+    "down_dims": ("one or more positive widths", _widths(1)),
+    "n_groups": POSITIVE_INT,
+    "step_embed_dim": ("a positive even integer", lambda v: is_positive_int(v) and v % 2 == 0),
+    "kernel_size": ("a positive odd integer", lambda v: is_positive_int(v) and v % 2 == 1),
+    "shape_features": TRUE_OR_FALSE,
+    "sector_features": (
+        "a number of sectors in [0, 360]",
+        lambda v: isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 360,
+    ),
+    "canonical_rotation": TRUE_OR_FALSE,
+    "ring_direction": TRUE_OR_FALSE,
+    "subgoal_weighting": TRUE_OR_FALSE,
+    "subgoal_discount": ("in (0, 1]", lambda v: 0.0 < v <= 1.0),
+    "n_action_steps": POSITIVE_INT,
+    "action_frame": one_of(ACTION_FRAMES),
+    "num_train_timesteps": POSITIVE_INT,
+    "beta_schedule": one_of(BETA_SCHEDULES),
+    "inference_scheduler": one_of(INFERENCE_SCHEDULERS),
+    "termination": one_of(TERMINATIONS),
+    "plateau_window": POSITIVE_INT,
+    "plateau_gain_mm": ("a number >= 0", lambda v: isinstance(v, (int, float)) and v >= 0),
+    "samples": POSITIVE_INT,
+    "sample_reduce": one_of(SAMPLE_REDUCTIONS),
+}
 
 
 @dataclass
@@ -111,133 +153,29 @@ class PolicyConfig:
 
     def __post_init__(self):
         check(
-            self.objective in OBJECTIVES,
-            f"policy.objective must be one of {OBJECTIVES}, got {self.objective!r}",
-        )
-        check(
             isinstance(self.encoder, EncoderConfig),
             "policy.encoder must be an encoder section (name, preset, ...)",
         )
-        check(
-            self.pretrained is None or (isinstance(self.pretrained, str) and self.pretrained.strip() != ""),
-            f"policy.pretrained must be a path or null, got {self.pretrained!r}",
-        )
-        check(
-            isinstance(self.freeze_encoder, bool),
-            f"policy.freeze_encoder must be true or false, got {self.freeze_encoder!r}",
-        )
-        check(
-            _positive_int(self.embed_dim),
-            f"policy.embed_dim must be a positive integer, got {self.embed_dim!r}",
-        )
-        self.head_hidden = tuple(self.head_hidden)
-        check(
-            len(self.head_hidden) == 2 and all(_positive_int(w) for w in self.head_hidden),
-            f"policy.head_hidden must be two positive widths, got {self.head_hidden!r}",
-        )
-        check(
-            self.unet_preset in UNET_PRESETS,
-            f"policy.unet_preset must be one of {tuple(UNET_PRESETS)}, got {self.unet_preset!r}",
-        )
+        # The preset fills the U-Net sizes left null, so it is checked before them.
+        check_fields(self, "policy", {"unet_preset": one_of(UNET_PRESETS)})
         for key, value in UNET_PRESETS[self.unet_preset].items():
             if getattr(self, key) is None:
                 setattr(self, key, value)
-        self.down_dims = tuple(self.down_dims)
-        check(
-            len(self.down_dims) >= 1 and all(_positive_int(d) for d in self.down_dims),
-            f"policy.down_dims must be one or more positive widths, got {self.down_dims!r}",
-        )
-        check(
-            _positive_int(self.n_groups), f"policy.n_groups must be a positive integer, got {self.n_groups!r}"
-        )
+        self.head_hidden, self.down_dims = tuple(self.head_hidden), tuple(self.down_dims)
+        check_fields(self, "policy", FIELD_RULES)
+        # The checks that relate two fields.
         check(
             all(d % self.n_groups == 0 for d in self.down_dims),
             f"policy.down_dims {self.down_dims} must all be divisible by policy.n_groups ({self.n_groups})",
-        )
-        check(
-            _positive_int(self.step_embed_dim) and self.step_embed_dim % 2 == 0,
-            f"policy.step_embed_dim must be a positive even integer, got {self.step_embed_dim!r}",
-        )
-        check(
-            _positive_int(self.kernel_size) and self.kernel_size % 2 == 1,
-            f"policy.kernel_size must be a positive odd integer, got {self.kernel_size!r}",
-        )
-        check(
-            isinstance(self.shape_features, bool),
-            f"policy.shape_features must be true or false, got {self.shape_features!r}",
-        )
-        check(
-            isinstance(self.sector_features, int)
-            and not isinstance(self.sector_features, bool)
-            and 0 <= self.sector_features <= 360,
-            f"policy.sector_features must be a number of sectors in [0, 360], got {self.sector_features!r}",
-        )
-        check(
-            isinstance(self.canonical_rotation, bool),
-            f"policy.canonical_rotation must be true or false, got {self.canonical_rotation!r}",
-        )
-        check(
-            isinstance(self.ring_direction, bool),
-            f"policy.ring_direction must be true or false, got {self.ring_direction!r}",
         )
         check(
             not self.ring_direction or self.action_frame == "polar-step",
             f"policy.ring_direction needs policy.action_frame: polar-step, got {self.action_frame!r}",
         )
         check(
-            isinstance(self.subgoal_weighting, bool),
-            f"policy.subgoal_weighting must be true or false, got {self.subgoal_weighting!r}",
-        )
-        check(
-            0.0 < self.subgoal_discount <= 1.0,
-            f"policy.subgoal_discount must be in (0, 1], got {self.subgoal_discount!r}",
-        )
-        check(
-            _positive_int(self.n_action_steps),
-            f"policy.n_action_steps must be a positive integer, got {self.n_action_steps!r}",
-        )
-        check(
-            self.action_frame in ACTION_FRAMES,
-            f"policy.action_frame must be one of {ACTION_FRAMES}, got {self.action_frame!r}",
-        )
-        check(
-            _positive_int(self.num_train_timesteps),
-            f"policy.num_train_timesteps must be a positive integer, got {self.num_train_timesteps!r}",
-        )
-        check(
-            self.beta_schedule in BETA_SCHEDULES,
-            f"policy.beta_schedule must be one of {BETA_SCHEDULES}, got {self.beta_schedule!r}",
-        )
-        check(
-            self.inference_scheduler in INFERENCE_SCHEDULERS,
-            f"policy.inference_scheduler must be one of {INFERENCE_SCHEDULERS}, "
-            f"got {self.inference_scheduler!r}",
-        )
-        check(
-            _positive_int(self.num_inference_steps) and self.num_inference_steps <= self.num_train_timesteps,
+            is_positive_int(steps := self.num_inference_steps) and steps <= self.num_train_timesteps,
             f"policy.num_inference_steps must be an integer in [1, policy.num_train_timesteps="
             f"{self.num_train_timesteps}], got {self.num_inference_steps!r}",
-        )
-
-        check(
-            self.termination in TERMINATIONS,
-            f"policy.termination must be one of {TERMINATIONS}, got {self.termination!r}",
-        )
-        check(
-            _positive_int(self.plateau_window),
-            f"policy.plateau_window must be a positive integer, got {self.plateau_window!r}",
-        )
-        check(
-            isinstance(self.plateau_gain_mm, (int, float)) and self.plateau_gain_mm >= 0,
-            f"policy.plateau_gain_mm must be a number >= 0, got {self.plateau_gain_mm!r}",
-        )
-        check(
-            _positive_int(self.samples),
-            f"policy.samples must be a positive integer, got {self.samples!r}",
-        )
-        check(
-            self.sample_reduce in SAMPLE_REDUCTIONS,
-            f"policy.sample_reduce must be one of {SAMPLE_REDUCTIONS}, got {self.sample_reduce!r}",
         )
 
     def check_against(self, data) -> None:
@@ -270,10 +208,10 @@ class PolicySpec:
     subgoal_step: int = 8
 
     def __post_init__(self):
-        check(_positive_int(self.horizon), f"horizon must be a positive integer, got {self.horizon!r}")
-        check(_positive_int(self.n_points), f"n_points must be a positive integer, got {self.n_points!r}")
+        check(is_positive_int(self.horizon), f"horizon must be a positive integer, got {self.horizon!r}")
+        check(is_positive_int(self.n_points), f"n_points must be a positive integer, got {self.n_points!r}")
         check(self.conditioning in ("goal", "subgoal"), f"unknown conditioning {self.conditioning!r}")
-        check(_positive_int(self.subgoal_step), f"subgoal_step must be positive, got {self.subgoal_step!r}")
+        check(is_positive_int(self.subgoal_step), f"subgoal_step must be positive, got {self.subgoal_step!r}")
         self.policy.check_against(self)
 
     @property
@@ -285,7 +223,3 @@ class PolicySpec:
     def from_training(cls, policy: PolicyConfig, sampler) -> PolicySpec:
         """The spec of a policy trained on samples cut by ``sampler`` (a ``SamplerConfig``)."""
         return cls(policy, sampler.horizon, sampler.n_points, sampler.conditioning, sampler.subgoal_step)
-
-
-def _positive_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value > 0
