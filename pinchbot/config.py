@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 
 import yaml
 
-from pinchbot.utils.io import atomic_write_text
+from pinchbot.atomic import atomic_write_text
 
 PRESET_DIR = Path(__file__).parent / "configs"
 T = TypeVar("T")
@@ -156,7 +156,7 @@ def load_config(cls: type[T], source: str | Path | None = None, overrides: list[
 
 
 def save_config(cfg: Any, path: str | Path) -> None:
-
+    """Write ``cfg`` as YAML to ``path``, atomically."""
     atomic_write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
 

@@ -8,15 +8,16 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "pinchbot"
 
-GROUND = {"frames", "metrics", "config", "utils"}
-# Folder (or ground-floor module) -> the folders it may import, besides itself. Ground floor first;
-# then perception; then sim, data, models; then policy, control, robot; then eval; then the pipeline.
+GROUND = {"atomic", "frames", "metrics", "config", "utils"}
+# Folder (or ground-floor module) -> the folders it may import, besides itself. Ground floor first
+# (atomic and frames; config, which writes with atomic; utils, whose training skeleton reads configs;
+# metrics); then perception; then sim, data, models; then policy, control, robot; then eval; then
+# the pipeline. The table itself has no circle (a test below checks it).
 ALLOWED = {
-    # utils and config use each other module by module (config writes atomically with utils.io; the
-    # training skeleton utils.training reads configs); the module-level cycle test keeps that acyclic.
-    "utils": {"config", "frames"},
+    "atomic": set(),
     "frames": set(),
-    "config": {"utils"},
+    "config": {"atomic"},
+    "utils": {"atomic", "config", "frames"},
     "metrics": {"utils", "frames"},
     "perception": GROUND,
     "data": GROUND,
@@ -130,3 +131,36 @@ def test_there_is_no_import_cycle_between_modules():
     for m in sorted(graph):
         if m not in state and (cycle := visit(m)):
             raise AssertionError("import cycle: " + " -> ".join(cycle))
+
+
+def test_the_layer_table_has_no_circle_between_folders():
+    # A circle in the table (config <-> utils was the last one) would let two folders import each
+    # other module by module; every folder must sit on a floor strictly above what it imports.
+    floors: dict[str, int] = {}
+
+    def floor(part: str, seen: tuple[str, ...] = ()) -> int:
+        assert part not in seen, "circle in ALLOWED: " + " -> ".join((*seen, part))
+        if part not in floors:
+            floors[part] = 1 + max((floor(t, (*seen, part)) for t in ALLOWED.get(part, ())), default=-1)
+        return floors[part]
+
+    for part in ALLOWED:
+        floor(part)
+
+
+# The MPM cross-check is a second system beside the voxel world: only it and the commands that run it
+# (``pinchbot sim compare`` / ``sim calibrate``) import it, never the world every user runs.
+MPM = "pinchbot.sim.mpm"
+
+
+def test_the_mpm_cross_check_is_its_own_sub_package_that_the_voxel_world_never_imports():
+    assert {"pinchbot.sim.mpm.newton_mpm", "pinchbot.sim.mpm.mls_mpm", "pinchbot.sim.mpm.compare"} <= MODULES
+    assert not [m for m in MODULES if m.startswith("pinchbot.sim.") and "mpm" in m and not m.startswith(MPM)]
+    users = sorted(
+        f"{module} -> {target}"
+        for module, imports in IMPORTS.items()
+        if not (module == MPM or module.startswith(MPM + ".")) and module != "pinchbot.sim.cli"
+        for target, _ in imports
+        if target == MPM or target.startswith(MPM + ".")
+    )
+    assert not users, "modules outside the MPM cross-check importing it:\n" + "\n".join(users)

@@ -19,43 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+# The atomic writer itself is on the ground floor (pinchbot.atomic: pinchbot.config writes with it
+# too); its names stay importable from here.
+from pinchbot.atomic import atomic_write_bytes, atomic_write_text, default_mode
 from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def default_mode(is_dir: bool) -> int:
-    """What ``open``/``mkdir`` would give (0644 / 0755 with the usual umask); mkstemp gives 0600."""
-    return (0o777 if is_dir else 0o666) & ~_umask()
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary sibling, fsync and rename; mode 0666 & ~umask."""
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as e:  # name the file, not the temporary one
-        raise type(e)(e.errno, f"cannot write {path.name} here ({e.strerror})", str(path.parent)) from None
-    try:
-        os.fchmod(fd, default_mode(is_dir=False))
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
 
 
 def atomic_write_json(path: str | Path, obj) -> None:
