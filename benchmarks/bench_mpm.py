@@ -44,9 +44,9 @@ def main() -> int:
     cells = sorted((float(c) / 1000 for c in args.cells_mm.split(",")), reverse=True)
 
     from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm
-    from pinchbot.sim.compare import default_cases, make_mpm_clay
-    from pinchbot.sim.mpm import MPMConfig
-    from pinchbot.sim.mpm_newton import NewtonMPMConfig
+    from pinchbot.sim.mpm.compare import default_cases, make_mpm_clay
+    from pinchbot.sim.mpm.mls_mpm import MPMConfig
+    from pinchbot.sim.mpm.newton_mpm import NewtonMPMConfig
     from pinchbot.sim.world import ClayWorld, SimConfig
 
     def config(cell_m, **kw):

@@ -1,4 +1,4 @@
-"""The own MPM clay (pinchbot.sim.mpm, `--backend own`) and the voxel-vs-MPM comparison (sim compare).
+"""The own MPM clay (pinchbot.sim.mpm.mls_mpm, `--backend own`) and the voxel-vs-MPM comparison (sim compare).
 
 Coarse resolutions (8 mm grid) and a faster finger (mach 0.1) keep these CI-sized; the figures at
 finer resolutions are benchmarks/bench_mpm.py's.
@@ -13,8 +13,8 @@ import pytest
 
 from pinchbot.cli import main
 from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm
-from pinchbot.sim.compare import wall_measures
-from pinchbot.sim.mpm import MPMClay, MPMConfig
+from pinchbot.sim.mpm.compare import wall_measures
+from pinchbot.sim.mpm.mls_mpm import MPMClay, MPMConfig
 from pinchbot.sim.world import ClayWorld, cylinder_radius_m
 
 COARSE = dict(cell_m=0.008, mach=0.1)

@@ -1,4 +1,4 @@
-"""The MPM cross-check on NVIDIA Newton's implicit MPM (pinchbot.sim.mpm_newton, the [mpm] extra).
+"""The MPM cross-check on NVIDIA Newton's implicit MPM (pinchbot.sim.mpm.newton_mpm, the [mpm] extra).
 
 Coarse (8 mm grid) to stay CI-sized; the tests that run Newton skip without the extra. Warp compiles
 its kernels on the first run (1-2 min on CPU, cached in ~/.cache/warp), hence ``slow``.
@@ -16,8 +16,8 @@ import pytest
 from pinchbot.cli import main
 from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm
 from pinchbot.sim.gripper import GripperConfig
-from pinchbot.sim.mpm import MPMClay, MPMConfig
-from pinchbot.sim.mpm_newton import NewtonMPMClay, NewtonMPMConfig, finger_mesh
+from pinchbot.sim.mpm.mls_mpm import MPMClay, MPMConfig
+from pinchbot.sim.mpm.newton_mpm import NewtonMPMClay, NewtonMPMConfig, finger_mesh
 
 needs_newton = pytest.mark.skipif(
     importlib.util.find_spec("newton") is None, reason="needs the [mpm] extra (newton)"

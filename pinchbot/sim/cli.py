@@ -222,9 +222,9 @@ COMPARE_MARKER = ("compare.json", {"format": "pinchbot-mpm-compare"})
 
 
 def _compare(args) -> int:
-    from pinchbot.sim.compare import compare, comparison_figure, default_cases, save_results
-    from pinchbot.sim.mpm import MPMConfig
-    from pinchbot.sim.mpm_newton import NewtonMPMConfig, import_newton
+    from pinchbot.sim.mpm.compare import compare, comparison_figure, default_cases, save_results
+    from pinchbot.sim.mpm.mls_mpm import MPMConfig
+    from pinchbot.sim.mpm.newton_mpm import NewtonMPMConfig, import_newton
     from pinchbot.utils.io import atomic_write_json, prepare_output
 
     if args.dense < 1:
@@ -260,7 +260,7 @@ def _compare(args) -> int:
 
 
 def _calibrate(args) -> int:
-    from pinchbot.sim.calibrate import calibrate_push, format_table
+    from pinchbot.sim.mpm.calibrate import calibrate_push, format_table
     from pinchbot.utils.io import atomic_write_json, read_json
 
     folder = Path(args.folder)

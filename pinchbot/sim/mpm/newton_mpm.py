@@ -32,9 +32,9 @@ from scipy.spatial.transform import Rotation
 
 from pinchbot.config import check
 from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
-from pinchbot.sim import mpm_kernels as K
 from pinchbot.sim.gripper import GripperConfig
-from pinchbot.sim.mpm import MPMClay, MPMConfig
+from pinchbot.sim.mpm import kernels as K
+from pinchbot.sim.mpm.mls_mpm import MPMClay, MPMConfig
 
 STAGE_FRICTION = 10.0  # Coulomb coefficient of the stage: clay does not slide on the bat
 PARKED_M = 1.0  # fingers not in use wait this far above the stage (out of the grid)

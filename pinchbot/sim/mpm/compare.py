@@ -1,8 +1,8 @@
 """The voxel clay against the MPM continuum: the same pinches in both, their results compared.
 
 The MPM backend follows the config's type: ``NewtonMPMConfig`` runs NVIDIA Newton's implicit MPM
-(``pinchbot.sim.mpm_newton``, the default, the ``[mpm]`` extra), ``MPMConfig`` the package's own
-MLS-MPM (``pinchbot.sim.mpm``); both are read out the same way (docs/mpm.md).
+(``pinchbot.sim.mpm.newton_mpm``, the default, the ``[mpm]`` extra), ``MPMConfig`` the package's own
+MLS-MPM (``pinchbot.sim.mpm.mls_mpm``); both are read out the same way (docs/mpm.md).
 
 A case is an initial cylinder height and a few physical actions ``[x, y, z, Rx, Ry, Rz, d]`` (m,
 deg): single pinches (the first pinch of a demonstration, varied in d, Rx, z and position) and short
@@ -25,8 +25,8 @@ from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
 from pinchbot.metrics import SAMPLING_FLOOR_MM, chamfer_mm, emd_mm
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.sim.gripper import ToolPose
-from pinchbot.sim.mpm import MPMClay, MPMConfig
-from pinchbot.sim.mpm_newton import NewtonMPMClay, NewtonMPMConfig
+from pinchbot.sim.mpm.mls_mpm import MPMClay, MPMConfig
+from pinchbot.sim.mpm.newton_mpm import NewtonMPMClay, NewtonMPMConfig
 from pinchbot.sim.world import ClayWorld, SimConfig, clip_to_workspace
 from pinchbot.utils.io import atomic_save_figure, atomic_write_bytes
 
@@ -265,7 +265,7 @@ def comparison_figure(results, path, titles=("voxel clay", "MPM")):
 
 def save_results(results, path) -> None:
     """The clouds and measures of every case and backend (before / after) as one .npz, keys
-    ``case/backend/state/field`` (what ``pinchbot.sim.calibrate`` reads back)."""
+    ``case/backend/state/field`` (what ``pinchbot.sim.mpm.calibrate`` reads back)."""
     import io
 
     arrays = {}

@@ -17,7 +17,7 @@ from dataclasses import replace
 import numpy as np
 
 from pinchbot.metrics import chamfer_mm
-from pinchbot.sim.compare import Case, load_results, run_voxel
+from pinchbot.sim.mpm.compare import Case, load_results, run_voxel
 from pinchbot.sim.world import SimConfig
 
 PUSH_GRID = (0, 1, 2, 3, 4, 5, 6, 8)

@@ -1,10 +1,10 @@
 """MPMClay: the continuum-mechanics cross-check of the voxel clay, own backend (docs/mpm.md).
 
 The package's explicit MLS-MPM (``pinchbot sim compare --backend own``), kept next to Newton's
-implicit MPM (``pinchbot.sim.mpm_newton``, the default backend, which subclasses this class for its
+implicit MPM (``pinchbot.sim.mpm.newton_mpm``, the default backend, which subclasses this class for its
 cylinder, actions and readout) as a second, independent implementation of the same material.
 
-An elastoplastic continuum (von Mises, Hencky strain; MLS-MPM, ``pinchbot.sim.mpm_kernels``) in the
+An elastoplastic continuum (von Mises, Hencky strain; MLS-MPM, ``pinchbot.sim.mpm.kernels``) in the
 voxel world's setting: the same cylinder (``SimConfig.volume_m3``, height 5-8 cm, centred on the
 stage), the same two finger bodies (the voxel clay's finger signed distance: pads, curvature, tips
 and the body above them) along the same pinch path as ``ClayWorld.pinch`` (approach open at
@@ -30,8 +30,8 @@ import numpy as np
 
 from pinchbot.config import check
 from pinchbot.frames import STAGE_CENTER_XY_M, STAGE_TOP_Z_M
-from pinchbot.sim import mpm_kernels as K
 from pinchbot.sim.gripper import ToolPose
+from pinchbot.sim.mpm import kernels as K
 from pinchbot.sim.surface import sample_mesh, surface_mesh
 from pinchbot.sim.world import HEIGHT_RANGE_M, SimConfig, clip_to_workspace, cylinder_radius_m
 
@@ -242,7 +242,7 @@ class MPMClay:
             done += n * ds
 
     def _run(self, n, fingers_on, rot, tcp, dtcp, gap, dgap, vel) -> None:
-        """``n`` substeps; the fingers (world-from-tool ``rot``) as in ``mpm_kernels.substeps``."""
+        """``n`` substeps; the fingers (world-from-tool ``rot``) as in ``kernels.substeps``."""
         c = self.config
         mu, lam = c.mu_lam
         K.substeps(

@@ -1,4 +1,4 @@
-"""Compiled kernels of the MPM clay (``pinchbot.sim.mpm``): MLS-MPM with von Mises plasticity.
+"""Compiled kernels of the MPM clay (``pinchbot.sim.mpm.mls_mpm``): MLS-MPM with von Mises plasticity.
 
 One substep is the moving-least-squares MPM of Hu et al. 2018 (quadratic B-splines, APIC
 transfers): particles to grid (mass, momentum and the Kirchhoff stress's force), grid update
