@@ -1,4 +1,5 @@
-"""Sub-commands: ``import-legacy`` and ``dataset info|show|verify`` (``collect``: ``pinchbot.sim.cli``)."""
+"""Sub-commands: ``import-legacy``, ``import-lerobot`` and ``dataset info|show|verify|export``
+(``collect``: ``pinchbot.sim.cli``)."""
 
 from __future__ import annotations
 
@@ -27,10 +28,24 @@ def register(sub) -> None:
         help="replace an existing episode store at --out (never the source folder or other files)",
     )
     p.set_defaults(func=_import_legacy)
+    lr = sub.add_parser(
+        "import-lerobot",
+        help="convert a LeRobot v3.0 point-cloud dataset into an episode store",
+        description="Read a LeRobot v3.0 dataset folder whose frames hold observation.pointcloud (N, 3) "
+        "[m] and a 7-value action (as `pinchbot dataset export --format lerobot` writes) and write an "
+        "episode store. A dataset of images or depth only is refused: fuse it into clouds first.",
+    )
+    lr.add_argument("src_dir", help="LeRobot dataset folder (holding meta/info.json)")
+    lr.add_argument("--out", required=True, help="output store (PATH.zarr)")
+    lr.add_argument(
+        "--source", choices=("real", "sim"), default="real", help="source where the data say none"
+    )
+    lr.add_argument("--overwrite", action="store_true", help="replace an existing episode store at --out")
+    lr.set_defaults(func=_import_lerobot)
 
     d = sub.add_parser(
         "dataset",
-        help="inspect or check an episode store (info, show, verify)",
+        help="inspect, check or export an episode store (info, show, verify, export)",
         description="Inspect a PinchBot episode store (zarr).",
     )
     dsub = d.add_subparsers(dest="dataset_command", metavar="ACTION")
@@ -61,6 +76,19 @@ def register(sub) -> None:
     )
     verify.add_argument("path", help="episode store (PATH.zarr)")
     verify.set_defaults(func=_verify)
+    export = dsub.add_parser(
+        "export",
+        help="write a store as a LeRobot v3.0 dataset (point clouds as observation.pointcloud)",
+        description="Write a complete episode store as a LeRobot v3.0 dataset folder (meta/info.json, "
+        "stats, tasks, episodes; data/chunk-*/file-*.parquet), one frame per observed state with "
+        "observation.pointcloud (N, 3) [m], observation.state and action; docs/datasets.md. "
+        "`pinchbot import-lerobot` reads it back bit-identically.",
+    )
+    export.add_argument("path", help="episode store (PATH.zarr)")
+    export.add_argument("--format", choices=("lerobot",), default="lerobot", help="output format")
+    export.add_argument("--out", required=True, help="output folder")
+    export.add_argument("--overwrite", action="store_true", help="replace an earlier export at --out")
+    export.set_defaults(func=_export)
     d.set_defaults(func=lambda args: (d.print_help(), 2)[1])
 
 
@@ -132,5 +160,26 @@ def _verify(args) -> int:
     r = verify_store(args.path)
     state = "complete" if r["complete"] else "INCOMPLETE (an interrupted collect)"
     how = "size, CRC-32 and values" if r["checksums"] else "presence and values (no checksums: version 1)"
+
+
+def _export(args) -> int:
+    from pinchbot.data.lerobot import export_lerobot
+
+    info = export_lerobot(args.path, args.out, overwrite=args.overwrite)
+    print(
+        f"wrote {args.out}: LeRobot {info['codebase_version']}, {info['total_episodes']} episodes, "
+        f"{info['total_frames']} frames"
+    )
+    return 0
+
+
+def _import_lerobot(args) -> int:
+    from pinchbot.data.lerobot import import_lerobot
+    from pinchbot.data.store import EpisodeStore
+
+    import_lerobot(args.src_dir, args.out, overwrite=args.overwrite, source=args.source)
+    s = EpisodeStore(args.out).summary()
+    print(f"wrote {args.out}: {s['episodes']} episodes, {s['actions']} actions")
+    return 0
     print(f"{r['path']}: OK, {r['episodes']} episodes, {state}; {r['chunks_checked']} chunks checked ({how})")
     return 0
