@@ -239,3 +239,32 @@ def test_shapes_are_placed_on_the_stage_at_bowl_scale_in_the_policys_normalisati
 def test_bad_pretrain_config_values_are_rejected_naming_the_field(kwargs, field):
     with pytest.raises(ConfigError, match=field):
         PretrainConfig(**kwargs)
+
+
+def test_pretraining_writes_train_and_heldout_cd_to_tensorboard_once_per_step_across_a_resume(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = PretrainConfig(
+        encoder=EncoderConfig(preset="small"),
+        data="builtin:n=64,clay=0",
+        eval_data="builtin:seed=77,n=8,clay=0",
+        steps=6,
+        eval_every=3,
+        checkpoint_every=2,
+        log_every=1,
+        **{**FAST, "batch_size": 4, "n_points": 256, "warmup_steps": 2, "eval_shapes": 8},
+    )
+    pretrain(cfg, tmp_path, progress=False, stop_at=3)  # interrupted at step 3, then resumed
+    m = pretrain(cfg, tmp_path, progress=False)
+    events = EventAccumulator(str(tmp_path / "tb"))
+    events.Reload()
+    assert {"train/cd_mm", "train/lr", "heldout/cd_mm"} <= set(events.Tags()["scalars"])
+    rows = list(csv.DictReader(open(tmp_path / "log.csv")))
+    train = [(int(r["step"]), float(r["train_cd_mm"])) for r in rows if r["train_cd_mm"]]
+    logged = [(e.step, e.value) for e in events.Scalars("train/cd_mm")]
+    assert [s for s, _ in logged] == [1, 2, 3, 4, 5, 6] == [s for s, _ in train]
+    assert np.allclose([v for _, v in logged], [v for _, v in train], rtol=1e-6)
+    heldout = [(e.step, e.value) for e in events.Scalars("heldout/cd_mm")]
+    assert [s for s, _ in heldout] == [0, 3, 6]
+    assert heldout[0][1] == pytest.approx(m["cd_mm_before"], abs=1e-3)
+    assert heldout[-1][1] == pytest.approx(m["cd_mm_after"], abs=1e-3)

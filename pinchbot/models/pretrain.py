@@ -11,6 +11,7 @@ Output folder (the shared run skeleton of ``pinchbot.utils.training``, plus the 
     checkpoint/             model.safetensors + state.safetensors (AdamW, LR schedule), written
                             atomically every ``checkpoint_every`` steps
     log.csv                 step, train CD [mm], lr, elapsed [s], held-out CD [mm] (when evaluated)
+    tb/                     the same curves for TensorBoard: train/cd_mm, train/lr, heldout/cd_mm
     encoder.safetensors     the encoder's weights, + encoder.json (its EncoderConfig): what the policy loads
     metrics.json            held-out reconstruction CD [mm] before and after training, and more
 
@@ -36,6 +37,7 @@ from pinchbot.models.encoders import EncoderConfig, build_encoder, count_paramet
 from pinchbot.models.sources import fixed_eval_set, open_source, parse_source, sample_batch
 from pinchbot.utils.device import resolve_device
 from pinchbot.utils.io import atomic_write_json, atomic_write_text, read_json
+from pinchbot.utils.tensorboard import tensorboard_writer
 from pinchbot.utils.training import CONFIG, LOG_CSV, TrainingRun, load_checkpoint, lr_schedule, train_steps
 
 MM_PER_UNIT = 1000.0 / REFERENCE_CLOUD_SCALE
@@ -191,6 +193,43 @@ def _read_log(out: Path, up_to_step: int) -> list[dict]:
         return [r for r in csv.DictReader(f) if int(r["step"]) <= up_to_step]
 
 
+@dataclass
+class _Pretraining:
+    """One pre-training run as its stages build it (``pretrain``: set-up, data, model, loop, finish)."""
+
+    cfg: PretrainConfig
+    run: TrainingRun
+    device: torch.device
+    train_source: object = None
+    eval_source: object = None
+    eval_clouds: torch.Tensor | None = None
+    model: Autoencoder | None = None
+    optimiser: torch.optim.Optimizer | None = None
+    schedule: object = None
+    start: int = 0  # the step training starts from (a resumed run's checkpoint)
+    before: dict = field(default_factory=dict)  # held-out CD of the untrained autoencoder
+    train_seconds: float = 0.0  # training time before this session (a resumed run's)
+    rows: list = field(default_factory=list)  # log.csv
+    tb: object = None  # the TensorBoard writer (None without tensorboard)
+
+    @property
+    def out(self) -> Path:
+        return self.run.out
+
+    def write_info(self, step: int, finished: bool = False) -> None:
+        cfg = self.cfg
+        self.run.write_info({"step": step, "total_steps": cfg.steps, "finished": finished, "data": cfg.data})
+
+    def log(self, row: dict) -> None:
+        """A log.csv row; its numbers also to TensorBoard (train/cd_mm, train/lr, heldout/cd_mm)."""
+        self.rows.append(row)
+        if self.tb is None:
+            return
+        for key, tag in (("train_cd_mm", "train/cd_mm"), ("lr", "train/lr"), ("eval_cd_mm", "heldout/cd_mm")):
+            if row.get(key, "") != "":
+                self.tb.add_scalar(tag, float(row[key]), row["step"])
+
+
 def pretrain(
     cfg: PretrainConfig,
     out_dir: str | Path,
@@ -205,76 +244,114 @@ def pretrain(
     refuses a folder that already holds a run. ``stop_at``: stop after this step as if interrupted
     (checkpoint written, no metrics). The run folder is the shared skeleton's
     (``pinchbot.utils.training``): a non-finite loss stops with an error naming the step, Ctrl-C
-    checkpoints the step reached.
+    checkpoints the step reached. The curves also go to TensorBoard (``tb/``).
     """
-    out = Path(out_dir)
+    job = _set_up(cfg, Path(out_dir), resume)
+    if isinstance(job, dict):  # finished before
+        return job
+    try:
+        _data(job)
+        _model(job)
+        end = cfg.steps if stop_at is None else min(cfg.steps, stop_at)
+        session_seconds = _loop(job, end, progress)
+        if end < cfg.steps:
+            return {"finished": False, "step": end}
+        return _finish(job, session_seconds)
+    finally:
+        if job.tb is not None:
+            job.tb.close()
+
+
+def _set_up(cfg: PretrainConfig, out: Path, resume: bool) -> _Pretraining | dict:
+    """The run folder (a finished run's metrics instead, when there is nothing left to do), the device."""
     run = TrainingRun(out, cfg, resume=resume, may_change=RESUMABLE_CHANGES)
     if run.exists and (out / METRICS).exists():
         metrics = read_json(out / METRICS)
         if metrics.get("finished") and metrics.get("steps") == cfg.steps:
             return metrics
     run.write_config()
+    return _Pretraining(cfg, run, resolve_device(cfg.device, "pretrain.device"))
 
-    device = resolve_device(cfg.device, "pretrain.device")
+
+def _data(job: _Pretraining) -> None:
+    """The training source and the fixed held-out set (normalised clouds on the device)."""
+    cfg = job.cfg
+    job.train_source = open_source(cfg.data, split="train")
+    job.eval_source = open_source(cfg.resolved_eval_data(), split="test")
+    clouds = fixed_eval_set(
+        job.eval_source,
+        cfg.eval_shapes,
+        cfg.n_points,
+        seed=cfg.seed + 12345,
+        size_range_m=(cfg.size_min_m, cfg.size_max_m),
+    )
+    job.eval_clouds = torch.from_numpy(clouds).to(job.device)
+
+
+def _model(job: _Pretraining) -> None:
+    """The seeded autoencoder, AdamW and its schedule; restored from the checkpoint when resuming,
+    else evaluated untrained (the "before" of the metrics); the log and TensorBoard opened."""
+    cfg = job.cfg
     torch.manual_seed(cfg.seed)
-    model = build_autoencoder(cfg).to(device)
-    optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    schedule = lr_schedule(optimiser, "warmup_cosine", cfg.warmup_steps, cfg.steps)
-    train_source = open_source(cfg.data, split="train")
-    eval_source = open_source(cfg.resolved_eval_data(), split="test")
-    eval_clouds = torch.from_numpy(
-        fixed_eval_set(
-            eval_source,
-            cfg.eval_shapes,
-            cfg.n_points,
-            seed=cfg.seed + 12345,
-            size_range_m=(cfg.size_min_m, cfg.size_max_m),
-        )
-    ).to(device)
-    size_range = (cfg.size_min_m, cfg.size_max_m)
-
-    if run.resuming:
-        weights, state = run.load_checkpoint()
-        model.load_state_dict(weights[MODEL], strict=True)
-        optimiser.load_state_dict(state["optimizer"])
-        schedule.load_state_dict(state["lr_scheduler"])
-        start = state["step"]
-        state = {"before": state["before"], "train_seconds": state["train_seconds"]}
-        rows = _read_log(out, start)
+    job.model = build_autoencoder(cfg).to(job.device)
+    job.optimiser = torch.optim.AdamW(job.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    job.schedule = lr_schedule(job.optimiser, "warmup_cosine", cfg.warmup_steps, cfg.steps)
+    if job.run.resuming:
+        weights, state = job.run.load_checkpoint()
+        job.model.load_state_dict(weights[MODEL], strict=True)
+        job.optimiser.load_state_dict(state["optimizer"])
+        job.schedule.load_state_dict(state["lr_scheduler"])
+        job.start, job.before, job.train_seconds = state["step"], state["before"], state["train_seconds"]
+        job.rows = _read_log(job.out, job.start)
+        job.tb = tensorboard_writer(job.out, job.start)
     else:
-        start = 0
-        state = {"before": evaluate_reconstruction(model, eval_clouds), "train_seconds": 0.0}
-        rows = [{"step": 0, "train_cd_mm": "", "lr": "", "elapsed_s": 0.0}]
-        rows[0]["eval_cd_mm"] = round(state["before"]["cd_mm"], 4)
-    run.write_info({"step": start, "total_steps": cfg.steps, "finished": False, "data": cfg.data})
+        job.before = evaluate_reconstruction(job.model, job.eval_clouds)
+        job.tb = tensorboard_writer(job.out)
+        job.log(
+            {
+                "step": 0,
+                "train_cd_mm": "",
+                "lr": "",
+                "elapsed_s": 0.0,
+                "eval_cd_mm": round(job.before["cd_mm"], 4),
+            }
+        )
+    job.write_info(job.start)
 
-    end = cfg.steps if stop_at is None else min(cfg.steps, stop_at)
+
+def _loop(job: _Pretraining, end: int, progress: bool) -> float:
+    """Steps ``start+1 .. end`` on the shared loop (``train_steps``); -> this session's seconds.
+
+    Every step's batch comes from a generator seeded by (seed, step) and torch is re-seeded per step,
+    so a resumed run repeats the uninterrupted one."""
+    cfg, model = job.cfg, job.model
+    size_range = (cfg.size_min_m, cfg.size_max_m)
     model.train()
-    t0 = time.perf_counter() - state["train_seconds"]
+    t0 = time.perf_counter() - job.train_seconds
     session_t0 = time.perf_counter()
 
     def one_step(step: int) -> float:
         rng = np.random.default_rng([cfg.seed, step])
         torch.manual_seed(cfg.seed * 1_000_003 + step)
         batch = torch.from_numpy(
-            sample_batch(train_source, cfg.batch_size, cfg.n_points, rng, size_range)
-        ).to(device)
-        lr = schedule.get_last_lr()[0]
+            sample_batch(job.train_source, cfg.batch_size, cfg.n_points, rng, size_range)
+        ).to(job.device)
+        lr = job.schedule.get_last_lr()[0]
         loss = chamfer_distance_batched(model(batch), batch, squared=cfg.loss == "chamfer_squared").mean()
-        optimiser.zero_grad(set_to_none=True)
+        job.optimiser.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        optimiser.step()
-        schedule.step()
+        job.optimiser.step()
+        job.schedule.step()
         done = step + 1
         eval_cd = ""
         if cfg.eval_every and done % cfg.eval_every == 0 and done < cfg.steps:
-            eval_cd = round(evaluate_reconstruction(model, eval_clouds)["cd_mm"], 4)
+            eval_cd = round(evaluate_reconstruction(model, job.eval_clouds)["cd_mm"], 4)
         loss_value = float(loss.detach())
         if done % cfg.log_every == 0 or eval_cd != "" or done == end:
             train_cd = loss_value * (MM_PER_UNIT if cfg.loss == "chamfer" else MM_PER_UNIT**2)
-            rows.append(
+            job.log(
                 {
                     "step": done,
                     "train_cd_mm": round(train_cd, 4),
@@ -286,58 +363,69 @@ def pretrain(
         return loss_value
 
     def checkpoint(step: int) -> None:
-        state["train_seconds"] = time.perf_counter() - t0
-        full = {"optimizer": optimiser.state_dict(), "lr_scheduler": schedule.state_dict(), **state}
-        _write_log(out, rows)  # before the checkpoint: a kill in between leaves it ahead (dropped on resume)
-        run.save_checkpoint({MODEL: model.state_dict()}, full, step)
-        run.write_info({"step": step, "total_steps": cfg.steps, "finished": False, "data": cfg.data})
+        job.train_seconds = time.perf_counter() - t0
+        state = {
+            "optimizer": job.optimiser.state_dict(),
+            "lr_scheduler": job.schedule.state_dict(),
+            "before": job.before,
+            "train_seconds": job.train_seconds,
+        }
+        _write_log(
+            job.out, job.rows
+        )  # before the checkpoint: a kill in between leaves it ahead (dropped on resume)
+        if job.tb is not None:
+            job.tb.flush()
+        job.run.save_checkpoint({MODEL: model.state_dict()}, state, step)
+        job.write_info(step)
 
     train_steps(
         one_step,
         checkpoint,
-        start=start,
+        start=job.start,
         stop=end,
         total=cfg.steps,
         checkpoint_every=cfg.checkpoint_every,
         desc=f"pretrain {cfg.encoder.name}-{cfg.encoder.preset}",
         progress=progress,
     )
-    session_seconds = time.perf_counter() - session_t0
-    if end < cfg.steps:
-        return {"finished": False, "step": end}
+    return time.perf_counter() - session_t0
 
-    after = evaluate_reconstruction(model, eval_clouds)
-    rows.append(
+
+def _finish(job: _Pretraining, session_seconds: float) -> dict:
+    """The held-out CD after training, the log's last row, the encoder files and metrics.json."""
+    cfg, model = job.cfg, job.model
+    after = evaluate_reconstruction(model, job.eval_clouds)
+    job.log(
         {
             "step": cfg.steps,
             "train_cd_mm": "",
             "lr": "",
-            "elapsed_s": round(state["train_seconds"], 2),
+            "elapsed_s": round(job.train_seconds, 2),
             "eval_cd_mm": round(after["cd_mm"], 4),
         }
     )
-    _write_log(out, rows)
-    save_encoder(model.encoder, cfg.encoder, out, {"pretrain_steps": cfg.steps, "data": cfg.data})
-    trained_steps = cfg.steps - start
+    _write_log(job.out, job.rows)
+    save_encoder(model.encoder, cfg.encoder, job.out, {"pretrain_steps": cfg.steps, "data": cfg.data})
+    trained_steps = cfg.steps - job.start
     metrics = {
         "finished": True,
         "encoder": cfg.encoder.name,
         "preset": cfg.encoder.preset,
         "encoder_parameters": count_parameters(model.encoder),
         "steps": cfg.steps,
-        "data": train_source.describe,
-        "eval_data": eval_source.describe,
-        "eval_shapes": int(len(eval_clouds)),
+        "data": job.train_source.describe,
+        "eval_data": job.eval_source.describe,
+        "eval_shapes": int(len(job.eval_clouds)),
         "n_points": cfg.n_points,
-        "cd_mm_before": state["before"]["cd_mm"],
+        "cd_mm_before": job.before["cd_mm"],
         "cd_mm_after": after["cd_mm"],
         "cd_mm_shuffled_after": after["cd_mm_shuffled"],
-        "train_seconds": state["train_seconds"],
+        "train_seconds": job.train_seconds,
         "steps_per_second": trained_steps / session_seconds if trained_steps else None,
-        "device": str(device),
+        "device": str(job.device),
     }
-    atomic_write_json(out / METRICS, metrics)
-    run.write_info({"step": cfg.steps, "total_steps": cfg.steps, "finished": True, "data": cfg.data})
+    atomic_write_json(job.out / METRICS, metrics)
+    job.write_info(cfg.steps, finished=True)
     return metrics
 
 

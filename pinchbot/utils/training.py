@@ -16,7 +16,9 @@ writing checkpoints atomically and reading them back. :func:`train_steps` is the
 shares: progress bar, periodic checkpoints, a checkpoint on Ctrl-C / SIGTERM at the step reached, and
 a clear error (naming the step) when the loss stops being finite. :func:`lr_schedule` is the one LR
 schedule builder (diffusers' schedules), :func:`pinchbot.utils.device.resolve_device` the one device
-choice. Each trainer keeps only its loss and its data.
+choice, :func:`plateau_step` the one plateau rule (where a loss log stops moving) and
+:func:`training_status` where a run stopped and whether it got there. Each trainer keeps only its loss
+and its data.
 """
 
 from __future__ import annotations
@@ -28,8 +30,11 @@ import shutil
 import signal
 import threading
 from pathlib import Path
+from dataclasses import dataclass
 
 from pinchbot.config import ConfigError, load_config, save_config, to_dict
+import numpy as np
+
 from pinchbot.utils.checkpoint import load_state, load_weights, save_state, save_weights
 from pinchbot.utils.io import atomic_directory, atomic_write_json, read_json
 
@@ -173,6 +178,110 @@ def lr_schedule(optimizer, name: str, warmup_steps: int, total_steps: int):
     from torch.optim.lr_scheduler import LambdaLR
 
     if name not in LR_SCHEDULES:
+# The plateau rule of the policy trainer and of the tables: the loss has stopped moving when the mean of
+# the last 1000 steps is within 2 % of the 1000 before.
+PLATEAU_WINDOW_STEPS = 1000
+PLATEAU_REL_TOL = 0.02
+
+
+def plateau_step(rows, window: int = PLATEAU_WINDOW_STEPS, rel_tol: float = PLATEAU_REL_TOL) -> int | None:
+    """The first logged step ``s`` (>= 2 * window) at which the loss has reached its plateau, or None.
+
+    The rule: the mean loss over steps (s - window, s] lies within ``rel_tol`` of the mean over
+    (s - 2 window, s - window], i.e. ``|last - before| <= rel_tol * |before|`` (the boundary counts as
+    reached; a rise beyond ``rel_tol`` does not).
+
+    rows: (step, loss) pairs as ``log.csv`` holds them (``_Logger`` of the policy trainer): steps
+    strictly increasing, each loss the mean over the steps since the previous row (the first row's
+    since step 0). A window mean weights each row by the steps of it that fall inside the window, so a
+    checkpoint row written between two regular rows counts for its few steps only.
+    window: in training steps; rel_tol: a fraction (0.02 = 2 %).
+    """
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise ValueError(f"plateau window must be a positive number of steps, got {window!r}")
+    if not (isinstance(rel_tol, (int, float)) and math.isfinite(rel_tol) and rel_tol >= 0):
+        raise ValueError(f"plateau rel_tol must be a finite fraction >= 0, got {rel_tol!r}")
+    pairs = [(int(s), float(v)) for s, v in rows]
+    if not pairs:
+        return None
+    steps = np.array([s for s, _ in pairs], dtype=np.int64)
+    loss = np.array([v for _, v in pairs], dtype=np.float64)
+    if steps[0] < 1 or np.any(np.diff(steps) <= 0):
+        raise ValueError("loss log rows must have positive, strictly increasing steps")
+    # The integral of the piecewise-constant loss from step 0: linear between row boundaries.
+    bounds = np.concatenate([[0], steps]).astype(np.float64)
+    integral = np.concatenate([[0.0], np.cumsum(loss * np.diff(bounds))])
+    cand = steps[steps >= 2 * window].astype(np.float64)
+    if cand.size == 0:
+        return None
+    at = np.interp
+    last = (at(cand, bounds, integral) - at(cand - window, bounds, integral)) / window
+    before = (at(cand - window, bounds, integral) - at(cand - 2 * window, bounds, integral)) / window
+    hit = np.flatnonzero(np.abs(last - before) <= rel_tol * np.abs(before))
+    return int(cand[hit[0]]) if hit.size else None
+
+
+@dataclass(frozen=True)
+class TrainingStatus:
+    """Where a run's training ended and whether its loss reached the plateau (:func:`plateau_step`).
+
+    step: the step the run stopped at (run.json); total_steps: its planned steps; finished: run.json's
+    flag; plateau: the first plateau step up to ``step`` or None; change: the relative change of the
+    last window's mean loss from the window before at ``step`` (:func:`loss_plateau`; -0.05: 5 %
+    lower), None for a log shorter than two windows; window / rel_tol: the rule's parameters.
+    """
+
+    step: int
+    total_steps: int | None
+    finished: bool
+    plateau: int | None
+    change: float | None
+    window: int = PLATEAU_WINDOW_STEPS
+    rel_tol: float = PLATEAU_REL_TOL
+
+    @property
+    def reached(self) -> bool:
+        return self.plateau is not None
+
+    def text(self) -> str:
+        """``4200 (plateau at 4200)``, ``6000 (no plateau: -4.8 % / 1000)``; `` unfinished`` appended
+        for a run still training."""
+        if self.reached:
+            out = f"{self.step} (plateau at {self.plateau})"
+        elif self.change is not None:
+            out = f"{self.step} (no plateau: {100 * self.change:+.1f} % / {self.window})"
+        else:
+            out = f"{self.step} (no plateau)"
+        return out if self.finished else out + " unfinished"
+
+
+def training_status(
+    run_dir: str | Path, window: int = PLATEAU_WINDOW_STEPS, rel_tol: float = PLATEAU_REL_TOL
+) -> TrainingStatus | None:
+    """The :class:`TrainingStatus` of a run folder from its ``run.json`` and ``log.csv``; None when
+    the folder holds no run yet. A ``"plateau": {"window": W, "rel_tol": T}`` entry in run.json (the
+    rule the trainer stopped by) overrides ``window`` / ``rel_tol``."""
+    info = read_run_info(run_dir)
+    if info is None:
+        return None
+    rule = info.get("plateau") if isinstance(info.get("plateau"), dict) else {}
+    window = int(rule.get("window", window))
+    rel_tol = float(rule.get("rel_tol", rel_tol))
+    steps, loss = read_loss_curve(run_dir)
+    step = int(info.get("step", steps[-1] if steps else 0))
+    kept = [(s, v) for s, v in zip(steps, loss) if s <= step]
+    end = loss_plateau([s for s, _ in kept], [v for _, v in kept], window)
+    return TrainingStatus(
+        step=step,
+        total_steps=info.get("total_steps"),
+        finished=bool(info.get("finished")),
+        plateau=plateau_step(kept, window, rel_tol),
+        change=None if end is None else end[1],
+        window=window,
+        rel_tol=rel_tol,
+    )
+
+
         raise ConfigError(f"lr schedule must be one of {LR_SCHEDULES}, got {name!r}")
     if name == "warmup_cosine":
 
