@@ -29,12 +29,12 @@ import math
 import shutil
 import signal
 import threading
-from pathlib import Path
 from dataclasses import dataclass
+from pathlib import Path
 
-from pinchbot.config import ConfigError, load_config, save_config, to_dict
 import numpy as np
 
+from pinchbot.config import ConfigError, load_config, save_config, to_dict
 from pinchbot.utils.checkpoint import load_state, load_weights, save_state, save_weights
 from pinchbot.utils.io import atomic_directory, atomic_write_json, read_json
 
@@ -167,17 +167,6 @@ def loss_plateau(steps: list[int], loss: list[float], window: int) -> tuple[floa
     return mean_last, mean_last / mean_before - 1.0
 
 
-def lr_schedule(optimizer, name: str, warmup_steps: int, total_steps: int):
-    """The LR schedule of every trainer (a torch ``LambdaLR``; step it after each optimiser step).
-
-    diffusers' schedules (``get_scheduler``: linear warm-up from 0, then ``name``), and
-    ``warmup_cosine``: the warm-up's first step already trains at lr / warmup_steps and its last at lr,
-    then cosine decay to 0 at ``total_steps`` (pre-training's schedule).
-    """
-    from diffusers.optimization import get_scheduler
-    from torch.optim.lr_scheduler import LambdaLR
-
-    if name not in LR_SCHEDULES:
 # The plateau rule of the policy trainer and of the tables: the loss has stopped moving when the mean of
 # the last 1000 steps is within 2 % of the 1000 before.
 PLATEAU_WINDOW_STEPS = 1000
@@ -282,6 +271,17 @@ def training_status(
     )
 
 
+def lr_schedule(optimizer, name: str, warmup_steps: int, total_steps: int):
+    """The LR schedule of every trainer (a torch ``LambdaLR``; step it after each optimiser step).
+
+    diffusers' schedules (``get_scheduler``: linear warm-up from 0, then ``name``), and
+    ``warmup_cosine``: the warm-up's first step already trains at lr / warmup_steps and its last at lr,
+    then cosine decay to 0 at ``total_steps`` (pre-training's schedule).
+    """
+    from diffusers.optimization import get_scheduler
+    from torch.optim.lr_scheduler import LambdaLR
+
+    if name not in LR_SCHEDULES:
         raise ConfigError(f"lr schedule must be one of {LR_SCHEDULES}, got {name!r}")
     if name == "warmup_cosine":
 
