@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 from scipy.stats import wilcoxon
 
-from pinchbot.eval.stats import mean_std_n, paired_test
+from pinchbot.eval.stats import (
+    PairedTest,
+    detectable_difference,
+    mean_std_n,
+    paired_test,
+    signed_rank_size,
+    verdict,
+)
 from pinchbot.eval.tables import TableRow, ablation_table, comparison_pairs, results_table
 
 HEIGHTS_M = (0.055, 0.065, 0.075)
@@ -158,3 +165,90 @@ def test_a_single_episode_cell_shows_no_std_and_a_one_goal_ablation_table_still_
     assert "12.0 ± — (1)" in md and "12.0 ± 1.4 (2)" in md
     t = table.tests()[(0, 1, "", "cd")]
     assert (t.n_pairs, t.mean_diff, t.p_value) == (1, pytest.approx(1.0), None)
+
+
+@pytest.mark.parametrize("n", [9, 18])
+def test_the_detectable_difference_is_found_at_p_below_005_in_80_percent_of_simulated_paired_samples(n):
+    rng = np.random.default_rng(29 + n)
+    sd = 1.7  # mm: the spread of the paired differences
+    mde = detectable_difference(sd, n)
+    at_mde = rng.normal(mde, sd, size=(4000, n))  # 4000 paired samples whose true effect is the MDE
+    power = np.mean(wilcoxon(at_mde, axis=1).pvalue < 0.05)
+    assert 0.78 <= power <= 0.85  # the t-test's MDE without the exact test's size gives 0.76 at n = 9
+    half = np.mean(wilcoxon(rng.normal(mde / 2, sd, size=(4000, n)), axis=1).pvalue < 0.05)
+    assert half < 0.4
+    assert detectable_difference(2 * sd, n) == pytest.approx(2 * mde)  # in the metric's unit
+
+
+def test_the_detectable_difference_matches_the_normal_formula_for_many_pairs_and_is_withheld_for_few():
+    # Large n: (z_0.975 + z_0.8) * sd / sqrt(n * 3 / pi), the textbook MDE at the test's efficiency.
+    assert detectable_difference(1.0, 200) == pytest.approx(2.8016 / np.sqrt(200 * 3 / np.pi), rel=0.01)
+    assert signed_rank_size(9) == pytest.approx(10 / 256)  # p = 2 P(T <= 5) = 0.039, exact at n = 9
+    assert signed_rank_size(5) == 0.0 and detectable_difference(1.0, 6) is None
+    assert detectable_difference(0.0, 9) == 0.0 and detectable_difference(None, 9) is None
+    # A paired comparison carries the detectable difference of its own differences' spread.
+    keys = [(10.0, r) for r in range(9)]
+    a = {k: 7.0 + 0.3 * i for i, k in enumerate(keys)}
+    b = {k: 7.2 + 0.1 * i * (-1) ** i for i, k in enumerate(keys)}
+    t = paired_test(a, b)
+    diff = np.array([a[k] - b[k] for k in keys])
+    assert t.sd_diff == pytest.approx(diff.std(ddof=1))
+    assert t.mde == pytest.approx(detectable_difference(diff.std(ddof=1), 9))
+
+
+def test_the_verdict_reads_reproduced_contradicted_or_undetermined():
+    def test(diff, p, mde, n=9):
+        return PairedTest(n, diff, p, mde=mde)
+
+    assert verdict(test(-1.0, 0.004, 0.8), paper_diff=-0.3) == "reproduced"  # significant, same sign
+    assert verdict(test(+1.0, 0.004, 0.8), paper_diff=-0.3) == "contradicted"  # significant, other sign
+    # Not significant although the test would have seen the paper's 1.1 mm (detectable 0.5 mm): no effect.
+    assert verdict(test(-0.1, 0.6, 0.5), paper_diff=-1.1) == "contradicted"
+    assert verdict(test(-0.1, 0.6, 1.1), paper_diff=-1.1) == "contradicted"  # the boundary: detectable
+    # Not significant and the paper's 0.3 mm is below what 9 pairs resolve.
+    assert verdict(test(-0.1, 0.6, 0.9), paper_diff=-0.3) == "undetermined"
+    assert verdict(test(-2.0, 0.0625, None, n=5), paper_diff=-1.0) == "undetermined"  # too few pairs
+    assert verdict(PairedTest(0, None, None), paper_diff=-1.0) == "undetermined"  # not evaluated
+    assert verdict(test(0.5, 0.01, 0.3), paper_diff=0.0) == "contradicted"  # the paper saw none
+    with pytest.raises(ValueError, match="paper difference"):
+        verdict(test(0.5, 0.01, 0.3), paper_diff=float("nan"))
+
+
+def test_every_comparison_row_is_followed_by_its_detectable_difference_and_trained_rows_by_their_stop(
+    tmp_path,
+):
+    keys = [(10.0, r) for r in range(9)]
+    rng = np.random.default_rng(5)
+    base = {k: float(rng.uniform(6, 9)) for k in keys}
+    other = {k: v + float(rng.normal(0.2, 0.5)) for k, v in base.items()}
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "log.csv").write_text(
+        "step,loss,lr,elapsed_s\n"
+        + "".join(f"{s},{0.1 if s > 1000 else 0.2},0.0001,1\n" for s in range(10, 3001, 10))
+    )
+    (run / "run.json").write_text(json.dumps({"step": 3000, "total_steps": 6000, "finished": True}))
+    rows = [
+        TableRow(("PointBERT", "Pretraining"), _write_eval(tmp_path / "a", base), run),
+        TableRow(("PointBERT", "No pretraining"), _write_eval(tmp_path / "b", other)),
+    ]
+    table = ablation_table(rows)
+    diff = np.array([base[k] - other[k] for k in keys])
+    mde = detectable_difference(diff.std(ddof=1), 9)
+    md = table.markdown()
+    lines = md.splitlines()
+    row = lines.index(next(x for x in lines if x.startswith("| Pretraining vs No pretraining")))
+    assert lines[row + 1].startswith(f"| ↳ detectable Δ | {mde:.1f} |")
+    assert "80 % power" in md
+    # The trained row says where its training stopped: the loss halves at 1000, then stays; at 2980 the
+    # window before holds 20 steps at 0.2 (mean 0.102): 0.1 is within 2 % of it.
+    assert "| 3000 (plateau at 2980) |" in md and md.count("| — |") >= 1
+    tests = list(csv.DictReader(io.StringIO(table.tests_csv())))
+    assert float(tests[0]["mde"]) == pytest.approx(mde, rel=1e-5)
+    assert float(tests[0]["sd_diff"]) == pytest.approx(diff.std(ddof=1), rel=1e-5)
+    cells = list(csv.DictReader(io.StringIO(table.csv())))
+    assert (cells[0]["stopped_step"], cells[0]["plateau_step"], cells[1]["stopped_step"]) == (
+        "3000",
+        "2980",
+        "",
+    )

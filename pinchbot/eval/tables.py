@@ -6,7 +6,11 @@ n finished episode JSONs of one evaluation folder (``<eval_dir>/episodes/*.json`
 the comparisons the paper makes (rows that differ in one label: encoder vs encoder for the same
 variant, a variant vs its group's reference) get a paired test on the episodes the two rows share
 (same goal and run, hence the same initial height and seeds): the mean difference and the p-value of
-the two-sided Wilcoxon signed-rank test (:mod:`pinchbot.eval.stats` says why that test).
+the two-sided Wilcoxon signed-rank test (:mod:`pinchbot.eval.stats` says why that test), and under
+each comparison the smallest difference the test could detect at that n with 80 % power at p < 0.05
+(from the observed spread of the paired differences; the method is :mod:`pinchbot.eval.stats`').
+Rows of trained policies say where their training stopped and whether the loss reached its plateau
+(:func:`pinchbot.utils.training.training_status`).
 The sampling-floor note of :mod:`pinchbot.metrics` is printed beside every table.
 
 Metrics (final state vs goal): ``cd`` CD [mm], ``emd`` EMD [mm], ``mse`` squared diameter error
@@ -24,9 +28,10 @@ from pathlib import Path
 
 from pinchbot.control.rollout import wasted_share
 from pinchbot.eval.eval_dir import final_metrics, load_episodes
-from pinchbot.eval.stats import TEST_NAME, PairedTest, mean_std_n, paired_test
+from pinchbot.eval.stats import ALPHA, POWER, TEST_NAME, PairedTest, mean_std_n, paired_test
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.utils.io import atomic_write_text
+from pinchbot.utils.training import TrainingStatus, training_status
 
 METRICS = {
     "cd": ("CD [mm]", lambda r: final_metrics(r)["cd_mm"], 1),
@@ -103,7 +108,12 @@ def comparison_pairs(rows: list, within: str = "reference") -> list[tuple[int, i
     return out + across
 
 
-def _comparison_label(a: tuple, b: tuple) -> str:
+def _mde_text(test: PairedTest, digits: int) -> str:
+    return "—" if test.mde is None else f"{test.mde:.{digits}f}"
+
+
+def comparison_label(a: tuple, b: tuple) -> str:
+    """``Binary Pred. vs Sub-Goal (PointBERT)``: the labels two rows differ in, then those they share."""
     diff = [k for k in range(len(a)) if a[k] != b[k]]
     same = [a[k] for k in range(len(a)) if k not in diff]
     what = " vs ".join([" ".join(a[k] for k in diff), " ".join(b[k] for k in diff)])
@@ -112,10 +122,15 @@ def _comparison_label(a: tuple, b: tuple) -> str:
 
 @dataclass
 class TableRow:
-    """One table row: its labels (e.g. ("PointBERT", "Binary Pred.")) and the evaluation folder."""
+    """One table row: its labels (e.g. ("PointBERT", "Binary Pred.")), the evaluation folder and, for
+    a trained policy, its training run folder (where the table reads when training stopped)."""
 
     labels: tuple
     eval_dir: Path
+    run_dir: Path | None = None
+
+    def training(self) -> TrainingStatus | None:
+        return None if self.run_dir is None else training_status(self.run_dir)
 
 
 @dataclass
@@ -130,6 +145,7 @@ class Table:
     metrics: list
     cells: dict  # (row index, group label, metric) -> Cell
     compare: list = field(default_factory=list)  # [(row a, row b)] for the paired tests
+    training: dict = field(default_factory=dict)  # row index -> TrainingStatus (trained rows only)
 
     def tests(self) -> dict:
         """(row a, row b, group label, metric) -> :class:`PairedTest` of a - b over the paired episodes."""
@@ -154,13 +170,19 @@ class Table:
                 t: PairedTest = tests[(a, b, g, m)]
                 text = t.text(METRICS[m][2])
                 vals.append(f"**{text}**" if t.p_value is not None and t.p_value < 0.05 else text)
-            label = _comparison_label(tuple(self.rows[a].labels), tuple(self.rows[b].labels))
+            label = comparison_label(tuple(self.rows[a].labels), tuple(self.rows[b].labels))
             lines.append("| " + " | ".join([label, *vals]) + " |")
+            mdes = [_mde_text(tests[(a, b, g, m)], METRICS[m][2]) for g, m in cols]
+            lines.append("| " + " | ".join(["↳ detectable Δ", *mdes]) + " |")
         lines += [
             "",
             f"_Paired tests ({TEST_NAME}) on the episodes both rows ran (same goal, run, initial height"
             " and seeds): Δ the mean per-pair difference, p its p-value, (n) the pairs; bold: p < 0.05."
             " With fewer than 6 pairs no difference can reach p < 0.05._",
+            "",
+            f"_↳ detectable Δ: the smallest mean difference the test finds at p < {ALPHA:g} with"
+            f" {100 * POWER:.0f} % power at this n, from the observed spread of the paired differences"
+            " (pinchbot.eval.stats.detectable_difference; — below 7 pairs)._",
             "",
         ]
         return "\n".join(lines)
@@ -168,6 +190,8 @@ class Table:
     def markdown(self) -> str:
         cols = [(g, m) for g, _ in self.groups for m in self.metrics]
         head = list(self.row_header) + [(f"{g} " if g else "") + METRICS[m][0] for g, m in cols]
+        trained = bool(self.training)
+        head += ["Training stopped at [step]"] if trained else []
         lines = [f"**{self.caption}**", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         best = self._best()
         prev_first = None
@@ -182,6 +206,8 @@ class Table:
             for g, m in cols:
                 text = self.cells[(i, g, m)].text(METRICS[m][2])
                 vals.append(f"**{text}**" if (i, g, m) in best else text)
+            if trained:
+                vals.append(self.training[i].text() if i in self.training else "—")
             lines.append("| " + " | ".join(labels + vals) + " |")
         lines += [
             "",
@@ -191,6 +217,15 @@ class Table:
             " bold: best of its group._",
             "",
         ]
+        if trained:
+            t = next(iter(self.training.values()))
+            lines += [
+                f"_Training stopped at: the policy's last step; plateau: the first logged step at which the"
+                f" mean loss of the last {t.window} steps was within {100 * t.rel_tol:g} % of the"
+                f" {t.window} before (pinchbot.utils.training.plateau_step); otherwise the last"
+                f" {t.window} steps' change._",
+                "",
+            ]
         tests = self.tests_markdown()
         return "\n".join(lines) + ("\n" + tests if tests else "")
 
@@ -222,7 +257,7 @@ class Table:
         w.writerow(
             [h.lower().replace(" ", "_") for h in self.row_header]
             + [f"{k}_{s}" for k in key for s in ("mean", "std", "n")]
-            + ["eval_dir"]
+            + ["eval_dir", "run_dir", "stopped_step", "total_steps", "plateau_step"]
         )
         for i, row in enumerate(self.rows):
             vals = []
@@ -233,14 +268,16 @@ class Table:
                     "" if c.std is None else f"{c.std:.6g}",
                     c.n,
                 ]
-            w.writerow(list(row.labels) + vals + [str(row.eval_dir)])
+            t = self.training.get(i)
+            train = ["", "", ""] if t is None else [t.step, t.total_steps or "", t.plateau or ""]
+            w.writerow(list(row.labels) + vals + [str(row.eval_dir), row.run_dir or "", *train])
         return buf.getvalue()
 
     def tests_csv(self) -> str:
         """One line per (comparison, group, metric): labels, n pairs, mean difference, p-value."""
         buf = io.StringIO()
         w = csv.writer(buf)
-        w.writerow(["a", "b", "group", "metric", "n_pairs", "mean_diff", "p_value", "test"])
+        w.writerow(["a", "b", "group", "metric", "n_pairs", "mean_diff", "p_value", "sd_diff", "mde", "test"])
         for (a, b, g, m), t in self.tests().items():
             w.writerow(
                 [
@@ -251,6 +288,8 @@ class Table:
                     t.n_pairs,
                     "" if t.mean_diff is None else f"{t.mean_diff:.6g}",
                     "" if t.p_value is None else f"{t.p_value:.6g}",
+                    "" if t.sd_diff is None else f"{t.sd_diff:.6g}",
+                    "" if t.mde is None else f"{t.mde:.6g}",
                     t.method,
                 ]
             )
@@ -290,7 +329,10 @@ def build_table(
                 cells[(i, label, m)] = Cell.of(recs, m)
     rows = list(rows)
     compare = comparison_pairs(rows, within)
-    return Table(name, caption, tuple(row_header), rows, list(groups), list(metrics), cells, compare)
+    training = {i: t for i, t in enumerate(r.training() for r in rows) if t is not None}
+    return Table(
+        name, caption, tuple(row_header), rows, list(groups), list(metrics), cells, compare, training
+    )
 
 
 def goal_groups(goals_cm) -> list:
