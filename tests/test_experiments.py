@@ -149,3 +149,26 @@ def test_policies_trained_in_parallel_jobs_are_the_ones_one_process_trains_with_
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     with pytest.raises(ValueError, match="jobs must be an integer >= 1"):
         parallel.train_missing(spec, jobs=0)
+
+
+def test_the_chains_plan_counts_shared_policies_and_episodes_once_and_states_the_three_hour_limit(tmp_path):
+    from pinchbot.pipeline.budgets import CPU_CELL_RUNS
+    from pinchbot.pipeline.chain import chain_plan, chain_plan_text
+    from pinchbot.pipeline.experiments import Experiment
+
+    cpu = BUDGETS["cpu"]
+    assert cpu.runs == CPU_CELL_RUNS == 18 and CPU_CELL_RUNS % len(cpu.heights_m) == 0
+    exp = Experiment(tmp_path / "exp", cpu, workers=2)
+    lines, seconds = chain_plan(exp, jobs=2)
+    # Ten policies (Table III's full method is Table I's binary row), trained once each.
+    assert sum(x.startswith("train ") for x in lines) == 10
+    full = next(x for x in lines if x.startswith("evaluate pointbert-binary-goal-diffusion-pretrained:"))
+    assert full.startswith(f"evaluate pointbert-binary-goal-diffusion-pretrained: {3 * 18} episodes")
+    assert any(
+        x.startswith("evaluate pointbert-binary-goal-regression-pretrained: 18 episodes") for x in lines
+    )
+    assert lines[-2].startswith(f"evaluate demonstrator: {3 * 18} episodes")
+    text = chain_plan_text(exp, jobs=2)
+    assert seconds < 3 * 3600 and "at most on 2 idle cores" in text
+    assert "within the cpu budget's 3.0 h limit" in text.splitlines()[0]
+    assert "OVER the cpu budget's 60 s limit" in chain_plan_text(exp, jobs=2, limit_s=60)

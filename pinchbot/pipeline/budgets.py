@@ -59,6 +59,11 @@ def _pretrain_preset(name: str = "pretrain-cpu-small") -> tuple:
 # Episodes per table cell: 9 runs per goal, run r starting from the r % 3-th of the evaluation's
 # three cylinder heights (5.5 / 6.5 / 7.5 cm): the paper's 3 runs x 3 initial heights.
 CELL_RUNS = 9
+# The cpu budget's cells: 18 runs per goal (6 per initial height, each with its own goal seed), paired
+# across rows like the 9 (the first 9 are the same episodes, so a 9-run folder is extended, not redone):
+# at 80 % power the paired test resolves differences of 1.16 paired standard deviations with 9 pairs, 0.72
+# with 18 (pinchbot.eval.stats.detectable_difference).
+CPU_CELL_RUNS = 18
 
 BUDGETS = {
     "tiny": Budget(
@@ -97,8 +102,9 @@ BUDGETS = {
         "not test the method; use --budget cpu",
     ),
     # Every policy of Tables I-III trained like the demo's (6000 cpu-small steps; each policy's loss
-    # still falls ~5 % over its last 1000 steps as the cosine schedule ends), 9 episodes per cell.
-    # Measured: Tables I-III and the figures in 1 h 43 min on 2 idle cores with --jobs 2 (README).
+    # still falls ~5 % over its last 1000 steps as the cosine schedule ends), 18 episodes per cell.
+    # Measured with 9 episodes per cell: Tables I-III and the figures in 1 h 43 min on 2 idle cores with
+    # --jobs 2 (docs/experiments.md).
     "cpu": Budget(
         "cpu",
         n_demos=20,
@@ -106,7 +112,7 @@ BUDGETS = {
         train_overrides=("train.steps=6000", "train.batch_size=16", "train.checkpoint_every=500"),
         pretrain_steps=300,
         pretrain_overrides=_pretrain_preset(),
-        runs=CELL_RUNS,
+        runs=CPU_CELL_RUNS,
         max_actions=60,
         workers=2,
     ),

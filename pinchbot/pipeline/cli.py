@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-EXPERIMENTS = ("table1", "table2", "table3", "fig-shapes", "fig-tsne", "scaling")
+EXPERIMENTS = ("table1", "table2", "table3", "fig-shapes", "fig-tsne", "scaling", "claims", "all")
 
 
 def register(sub) -> None:
@@ -42,7 +42,10 @@ def register(sub) -> None:
         "table2 (# actions), "
         "table3 (10 cm ablation: pre-training, no pre-training, no collision projection, regression), "
         "fig-shapes (final shapes), fig-tsne (T-SNE of demonstration embeddings), scaling (the demo's "
-        "recipe with --demos N demonstrations, on 8-12 cm goals, vs N). Everything (data, "
+        "recipe with --demos N demonstrations, on 8-12 cm goals, vs N), claims (the paper's claims of "
+        "Tables I-III tested on the evaluations in OUT, with each comparison's detectable difference and "
+        "verdict: OUT/tables/claims.md|json; reads only), all (table3, table1, table2, fig-shapes, "
+        "fig-tsne and claims in turn, after one plan of the whole chain). Everything (data, "
         "pre-trained encoders, policies, evaluations) is cached under OUT and reused by later runs and by "
         "the other experiments. --budget small fits a 2-core CPU (<= 45 min per experiment); paper is "
         "the full protocol for a GPU.",
@@ -54,10 +57,15 @@ def register(sub) -> None:
         default="small",
         choices=("small", "cpu", "paper", "tiny"),
         help="small (a <= 45 min pipeline check on a CPU, default), cpu (every policy trained like the demo, "
-        "9 episodes per cell; Tables I-III 1 h 43 min on 2 cores with --jobs 2), paper (GPU), "
+        "18 episodes per cell; `all --plan` estimates the chain), paper (GPU), "
         "tiny (smoke test)",
     )
     x.add_argument("--workers", type=int, default=None, help="evaluation workers (default: the budget's)")
+    x.add_argument(
+        "--plan",
+        action="store_true",
+        help="print the plan (what is not cached yet, with its time estimate) and exit",
+    )
     x.add_argument("--device", default=None, help="training device (default: the budget's)")
     x.add_argument(
         "--jobs",
@@ -211,6 +219,21 @@ def _experiment(args) -> int:
         for p in paths:
             print(p)
         return 0
+    if args.name == "all":
+        from pinchbot.pipeline.chain import run_chain
+
+        paths = run_chain(
+            args.out,
+            budget=args.budget,
+            workers=args.workers,
+            device=args.device,
+            observation=args.observation,
+            jobs=args.jobs,
+            plan_only=args.plan,
+        )
+        for p in paths:
+            print(p)
+        return 0
     paths = run_experiment(
         args.name,
         args.out,
@@ -221,6 +244,7 @@ def _experiment(args) -> int:
         goals_cm=goals_cm,
         heights_m=heights_m,
         jobs=args.jobs,
+        plan_only=args.plan,
     )
     for p in paths:
         print(p)

@@ -38,6 +38,7 @@ from pinchbot.control.projection import ProjectionConfig
 from pinchbot.control.rollout import RolloutConfig
 from pinchbot.data.store_writer import write_episodes
 from pinchbot.eval import eval_dir as ed
+from pinchbot.eval.claims import claims_table
 from pinchbot.eval.goals import goal_specs
 from pinchbot.eval.runner import EvalConfig, evaluate
 from pinchbot.eval.tables import TableRow, ablation_table, actions_table, results_table
@@ -54,7 +55,7 @@ from pinchbot.sim.env import OBSERVATIONS
 from pinchbot.utils.executor import LocalExecutor
 from pinchbot.utils.io import atomic_write_json
 
-# Planning figures, measured on 2 idle cores (README, "Reproducing the paper's experiments"): the
+# Planning figures, measured on 2 idle cores (docs/experiments.md, "Running them"): the
 # cpu-small recipe's training speed at batch 16 [steps/s], one closed-loop action of an evaluation
 # episode [s, one worker, oracle observations] and one demonstration / demonstrator episode [s].
 CPU_TRAIN_STEPS_PER_S = {"pointnet": 11.5, "pointbert": 7.6}
@@ -145,7 +146,7 @@ class Experiment:
 
     def _run(self, v: Variant) -> tuple[Path, dict | None]:
         """(the variant's run folder, its run.json or None)."""
-        run = self.out / "runs" / v.name
+        run = variant_run_dir(self.out, v)
         return run, read_run_info(run) if run.exists() else None
 
     def train_config(self, v: Variant, pretrained: Path | None = None) -> TrainConfig:
@@ -213,11 +214,13 @@ class Experiment:
         return eval_dir
 
     def _eval_dir(self, v: Variant, projection: bool) -> Path:
-        return self.out / "evals" / (v.name + ("" if projection else "-noproj"))
+        return variant_eval_dir(self.out, v, projection)
 
     def rows(self, spec: list, goals_cm=None) -> list[TableRow]:
         """Evaluate (training what is missing) every row of a table spec (see :func:`table1_spec`)."""
-        return [TableRow(labels, self.evaluation(v, proj, goals_cm)) for labels, v, proj in spec]
+        return [
+            TableRow(labels, self.evaluation(v, proj, goals_cm), self._run(v)[0]) for labels, v, proj in spec
+        ]
 
     def demonstrator_row(self, goals_cm=None) -> TableRow:
         """The scripted demonstrator's own runs towards the same goals (another seed): a reference row
@@ -236,10 +239,16 @@ class Experiment:
         item, and an upper-bound estimate of its wall time [s] on 2 idle cores (None where the budget
         is not the cpu-small recipe on a CPU, whose speeds were measured: a GPU's are not). jobs: as
         :meth:`train_missing` (more than 2 count as 2: the estimate is for 2 cores)."""
+        return self.plan_parts([(spec, goals_cm)], jobs)
+
+    def plan_parts(self, parts: list, jobs: int = 1) -> tuple[list[str], float | None]:
+        """:meth:`plan` of several tables at once: ``parts`` = [(table spec, goals_cm or None)]; a
+        policy or an episode two tables share (Table III's full method is Table I's binary row) is
+        counted once."""
         b = self.budget
         measured = b.device == "cpu" and b.train_preset == "cpu-small"
         workers = self.workers or b.workers
-        goals = tuple(goals_cm or b.goals_cm)
+        spec = [row for part, _ in parts for row in part]
         parallel = min(jobs, 2)
         train_rate = CPU_TRAIN_STEPS_PER_S if parallel == 1 else CPU_TRAIN_STEPS_PER_S_2JOBS
         lines, total = [], 0.0
@@ -247,7 +256,7 @@ class Experiment:
         def item(text: str, seconds: float, share: float = 1.0) -> None:
             nonlocal total
             total += seconds * share
-            lines.append(f"{text} (~{_minutes(seconds)})" if measured else text)
+            lines.append(f"{text} (~{format_minutes(seconds)})" if measured else text)
 
         if not (self.out / "data" / "demos.zarr").exists():
             item(f"collect {b.n_demos} demonstrations", b.n_demos * DEMONSTRATION_S)
@@ -266,10 +275,17 @@ class Experiment:
                 continue
             left = tc.steps - int(info.get("step", 0) if info else 0)
             item(f"train {v.name}: {left} steps", left / train_rate[v.encoder], share=1 / parallel)
-        specs = goal_specs(goals, b.runs, b.heights_m)
-        rows = [(self._eval_dir(v, proj), b.max_actions) for _, v, proj in spec]
-        for done, actions in rows + [(self.out / "evals" / "demonstrator", None)]:
-            missing = [s for s in specs if ed.read_record(ed.episode_paths(done, s.name)[0]) is None]
+        # Evaluation folder -> (action cap, {episode name: goal spec}); the demonstrator's last.
+        wanted: dict = {}
+        demonstrator: dict = {}
+        for part, goals_cm in parts:
+            specs = {s.name: s for s in goal_specs(tuple(goals_cm or b.goals_cm), b.runs, b.heights_m)}
+            for _, v, proj in part:
+                wanted.setdefault(self._eval_dir(v, proj), (b.max_actions, {}))[1].update(specs)
+            demonstrator.update(specs)
+        wanted[self.out / "evals" / "demonstrator"] = (None, demonstrator)
+        for done, (actions, specs) in wanted.items():
+            missing = [s for s in specs.values() if ed.read_record(ed.episode_paths(done, s.name)[0]) is None]
             if missing:
                 per = (
                     DEMONSTRATION_S
@@ -282,7 +298,7 @@ class Experiment:
 
     def say_plan(self, spec: list, goals_cm=None, jobs: int = 1) -> None:
         lines, seconds = self.plan(spec, goals_cm, jobs)
-        est = f", about {_minutes(seconds)} at most on 2 idle cores" if seconds is not None else ""
+        est = f", about {format_minutes(seconds)} at most on 2 idle cores" if seconds is not None else ""
         est += f" ({jobs} policies trained at a time)" if jobs > 1 else ""
         self.say(f"plan: {len(lines)} items{est}" + "".join(f"\n    {x}" for x in lines))
 
@@ -291,6 +307,33 @@ class Experiment:
 
     def table3_rows(self) -> list[TableRow]:
         return self.rows(table3_spec(), goals_cm=(10.0,))
+
+
+def variant_run_dir(out: str | Path, v: Variant) -> Path:
+    """The training run folder of a variant's policy in an experiment folder."""
+    return Path(out) / "runs" / v.name
+
+
+def variant_eval_dir(out: str | Path, v: Variant, projection: bool = True) -> Path:
+    """The evaluation folder of a variant (``-noproj``: evaluated without collision projection)."""
+    return Path(out) / "evals" / (v.name + ("" if projection else "-noproj"))
+
+
+def write_claims(out: str | Path, metrics=("cd",)) -> list[Path]:
+    """``experiment claims``: the paper's claims of Tables I-III tested on the evaluations already in
+    ``out`` (it trains and evaluates nothing; :mod:`pinchbot.eval.claims`); writes
+    ``out/tables/claims.md`` and ``claims.json`` and returns their paths."""
+    out = Path(out)
+    if not (out / "evals").is_dir():
+        raise ValueError(
+            f"{out} holds no evaluations: run `pinchbot experiment table1` and `table3` with --out {out}"
+            " first"
+        )
+    rows = {}
+    for table, spec in (("I", table1_spec()), ("II", table1_spec()), ("III", table3_spec())):
+        for labels, v, proj in spec:
+            rows[(table, labels)] = TableRow(labels, variant_eval_dir(out, v, proj), variant_run_dir(out, v))
+    return list(claims_table(rows, metrics).write(out / "tables"))
 
 
 def run_experiment(
@@ -303,8 +346,11 @@ def run_experiment(
     goals_cm=None,
     heights_m=None,
     jobs: int = 1,
+    plan_only: bool = False,
 ) -> list[Path]:
-    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne); returns written paths.
+    """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne | claims); returns
+    written paths. ``claims`` only reads the folder (:func:`write_claims`); ``plan_only`` prints the
+    plan (what is not cached yet, with its time estimate) and returns without running anything.
 
     jobs: policies trained at a time, each in its own process (see :meth:`Experiment.train_missing`;
     2 on a 2-core CPU trained Table III's six policies in 0.77 of the one-at-a-time estimate).
@@ -314,6 +360,11 @@ def run_experiment(
     goals_cm / heights_m: evaluation goals [cm] (7-12) and initial heights [m] (0.05-0.08) instead of
     the budget's (table3 keeps its single 10 cm goal unless ``goals_cm`` is given).
     """
+    if name == "claims":
+        paths = [] if plan_only else write_claims(out)
+        for p in paths[:1]:
+            print(Path(p).read_text())
+        return paths
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {sorted(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget] if device is None else replace(BUDGETS[budget], device=device)
@@ -328,9 +379,13 @@ def run_experiment(
     tables = exp.out / "tables"
     if name in ("table1", "table2", "fig-shapes"):
         exp.say_plan(table1_spec(), jobs=jobs)
-        exp.train_missing(table1_spec(), jobs)
     elif name == "table3":
         exp.say_plan(table3_spec(), ablation_goals, jobs)
+    if plan_only:
+        return []
+    if name in ("table1", "table2", "fig-shapes"):
+        exp.train_missing(table1_spec(), jobs)
+    elif name == "table3":
         exp.train_missing(table3_spec(), jobs)
     if name == "table1":
         rows = exp.table1_rows() + [exp.demonstrator_row()]
@@ -347,12 +402,12 @@ def run_experiment(
         paths = [tsne_figure(exp)]
     else:
         raise ValueError(
-            f"unknown experiment {name!r}; choose table1, table2, table3, fig-shapes or fig-tsne"
+            f"unknown experiment {name!r}; choose table1, table2, table3, fig-shapes, fig-tsne or claims"
         )
     for p in paths:
         if str(p).endswith(".md"):
             print(Path(p).read_text())
-    _record(exp, name, time.time() - t0, paths)
+    record_run(exp, name, time.time() - t0, paths)
     return paths
 
 
@@ -369,7 +424,7 @@ def _train_job(job: tuple) -> Path:
     return Experiment(out, budget, shared=shared).policy(variant, progress=False)
 
 
-def _minutes(seconds: float) -> str:
+def format_minutes(seconds: float) -> str:
     if seconds < 90:
         return f"{seconds:.0f} s"
     return f"{seconds / 60:.0f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
@@ -381,7 +436,7 @@ def _with_budget(table, budget: Budget):
     return replace(table, caption=f"{table.caption} ({note})")
 
 
-def _record(exp: Experiment, name: str, seconds: float, paths: list) -> None:
+def record_run(exp: Experiment, name: str, seconds: float, paths: list) -> None:
 
     log = exp.out / "experiments.json"
     done = json.loads(log.read_text()) if log.exists() else {}
