@@ -123,10 +123,8 @@ def _info(args) -> int:
         f"sources {s['sources']}"
     )
     if not s["complete"]:
-        print(
-            f"INCOMPLETE: {s['episodes']} of {s['planned_episodes']} episodes (an interrupted collect; "
-            "run the same command again to resume it)"
-        )
+        why = s["being_written"] or "an interrupted collect; run the same command again to resume it"
+        print(f"INCOMPLETE: {s['episodes']} of {s['planned_episodes']} episodes ({why})")
     print(f"lengths: min {s['length_min']}, mean {s['length_mean']:.1f}, max {s['length_max']}")
     d = [x * 100 for x in s["goal_diameter_m"]]
     h = [x * 100 for x in s["initial_height_m"]]
@@ -158,8 +156,10 @@ def _verify(args) -> int:
     from pinchbot.data.store import verify_store
 
     r = verify_store(args.path)
-    state = "complete" if r["complete"] else "INCOMPLETE (an interrupted collect)"
+    state = "complete" if r["complete"] else f"INCOMPLETE ({r['being_written'] or 'an interrupted collect'})"
     how = "size, CRC-32 and values" if r["checksums"] else "presence and values (no checksums: version 1)"
+    print(f"{r['path']}: OK, {r['episodes']} episodes, {state}; {r['chunks_checked']} chunks checked ({how})")
+    return 0
 
 
 def _export(args) -> int:
@@ -180,6 +180,4 @@ def _import_lerobot(args) -> int:
     import_lerobot(args.src_dir, args.out, overwrite=args.overwrite, source=args.source)
     s = EpisodeStore(args.out).summary()
     print(f"wrote {args.out}: {s['episodes']} episodes, {s['actions']} actions")
-    return 0
-    print(f"{r['path']}: OK, {r['episodes']} episodes, {state}; {r['chunks_checked']} chunks checked ({how})")
     return 0

@@ -39,6 +39,7 @@ stores (no manifest) are checked for missing chunks only.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,7 @@ import numpy as np
 from pinchbot.data.chunks import ChunkedArray, DamagedStoreError
 from pinchbot.data.episode import Episode
 from pinchbot.utils.io import prepare_output
+from pinchbot.utils.lock import being_written, is_lock_file
 
 STORE_FORMAT = "pinchbot-episodes"
 STORE_VERSION = 2
@@ -95,8 +97,54 @@ def read_record(path: str | Path) -> dict | None:
 
 
 def prepare_store_output(path: str | Path, overwrite: bool, inputs=()) -> bool:
-    """``utils.io.prepare_output`` for an episode store: only a PinchBot store is replaced."""
-    return prepare_output(path, overwrite=overwrite, marker=STORE_MARKER, inputs=inputs, allowed=STORE_NAMES)
+    """``utils.io.prepare_output`` for an episode store: only a PinchBot store is replaced, and only when
+    every file in it, at every depth, is one PinchBot writes (:func:`foreign_files`)."""
+    replacing = prepare_output(
+        path, overwrite=overwrite, marker=STORE_MARKER, inputs=inputs, allowed=STORE_NAMES
+    )
+    if replacing:
+        foreign = foreign_files(path)
+        if foreign:
+            more = f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
+            raise ValueError(
+                f"--out {path}: refusing to replace it: it also holds files PinchBot did not write "
+                f"({', '.join(foreign[:5])}{more}); move them out first"
+            )
+    return replacing
+
+
+_CHUNK_NAME = re.compile(r"^\d+(\.\d+)*$")
+_GROUP_FILES = {".zgroup", ".zattrs"}
+
+
+def _is_temporary(name: str) -> bool:
+    """A temporary file of an atomic write (``.NAME.*.tmp``) that a killed writer left."""
+    return name.startswith(".") and name.endswith(".tmp")
+
+
+def foreign_files(path: str | Path) -> list[str]:
+    """Files and folders inside the store ``path`` that PinchBot does not write (paths relative to it):
+    anything but the groups' ``.zgroup`` / ``.zattrs``, the arrays of ``DATA_ARRAYS`` / ``META_ARRAYS``
+    with their ``.zarray`` and chunk files (``0.0.0`` ...), and temporaries of atomic writes."""
+    root = Path(path)
+    arrays = {"data": {k.split("/")[1] for k in DATA_ARRAYS}, "meta": set(META_ARRAYS)}
+    foreign = [p.name for p in root.iterdir() if p.name not in STORE_NAMES and not is_lock_file(p.name)]
+    for group, names in arrays.items():
+        folder = root / group
+        if not folder.is_dir() or folder.is_symlink():
+            continue
+        for p in sorted(folder.iterdir()):
+            rel = f"{group}/{p.name}"
+            if p.name in _GROUP_FILES or _is_temporary(p.name):
+                continue
+            if p.name not in names or not p.is_dir() or p.is_symlink():
+                foreign.append(rel)
+                continue
+            for q in sorted(p.iterdir()):
+                ok = q.name in (".zarray", ".zattrs") or _CHUNK_NAME.match(q.name) or _is_temporary(q.name)
+                if not ok or not q.is_file() or q.is_symlink():
+                    foreign.append(f"{rel}/{q.name}")
+    return sorted(foreign)
 
 
 class EpisodeStore:
@@ -121,16 +169,31 @@ class EpisodeStore:
                 f"{self.path}: not a PinchBot episode store (format={attrs.get('format')!r})"
             )
         self.complete = attrs.get("complete") is True
-        if not self.complete and not (partial and "plan" in attrs):
-            plan = attrs.get("plan")
+        # Another process writing the store now (None: nobody, or it was interrupted).
+        self.being_written = None if self.complete else being_written(self.path)
+        plan = attrs.get("plan")
+        if not self.complete and not (partial and plan is not None):
             if plan is not None:
                 done, total = attrs.get("n_episodes", 0), plan.get("episodes", "?")
+                why = (
+                    f"it is {self.being_written}; wait for it to finish"
+                    if self.being_written
+                    else "an interrupted `pinchbot collect`; run the same command again to resume it"
+                )
                 raise IncompleteStoreError(
-                    f"{self.path}: the store is incomplete: {done} of {total} "
-                    "episodes (an interrupted `pinchbot collect`); run the same command again to resume it"
+                    f"{self.path}: the store is incomplete: {done} of {total} episodes ({why})"
+                )
+            if self.being_written:
+                raise IncompleteStoreError(
+                    f"{self.path}: the store is {self.being_written}; wait for it to finish"
                 )
             raise IncompleteStoreError(
                 f"{self.path}: the store is incomplete (its write was interrupted); write it again"
+            )
+        if not self.complete and attrs.get("n_points") is None:  # no episode committed yet: no arrays
+            why = self.being_written or "interrupted before its first episode"
+            raise IncompleteStoreError(
+                f"{self.path}: no finished episode yet: 0 of {plan.get('episodes', '?')} episodes ({why})"
             )
         self.attrs = attrs
         self.version = int(attrs.get("version", 1))
@@ -244,6 +307,7 @@ class EpisodeStore:
         return {
             "path": str(self.path),
             "complete": self.complete,
+            "being_written": self.being_written,
             "planned_episodes": plan.get("episodes", len(self)),
             "episodes": len(self),
             "actions": int(lengths.sum()),
@@ -274,6 +338,7 @@ class EpisodeStore:
         return {
             "path": str(self.path),
             "complete": self.complete,
+            "being_written": self.being_written,
             "episodes": len(self),
             "chunks_checked": checked,
             "checksums": self._manifest is not None,

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pinchbot.data.chunks import ChunkedArray, checksum, create_array, write_group
+from pinchbot.data.chunks import ChunkedArray, DamagedStoreError, checksum, create_array, write_group
 from pinchbot.data.episode import Episode
 from pinchbot.data.store import (
     DATA_ARRAYS,
@@ -36,6 +36,7 @@ from pinchbot.data.store import (
     SOURCE_CODES,
     STORE_FORMAT,
     STORE_VERSION,
+    EpisodeStore,
     IncompleteStoreError,
     prepare_store_output,
     read_record,
@@ -48,6 +49,7 @@ from pinchbot.utils.io import (
     move_aside,
     remove_moved_aside,
 )
+from pinchbot.utils.lock import FolderLock
 
 
 def _json_default(o):
@@ -56,6 +58,15 @@ def _json_default(o):
     if isinstance(o, (np.floating, np.integer, np.bool_)):
         return o.item()
     return str(o)
+
+
+def _damage(path: Path) -> str | None:
+    """Why the complete store at ``path`` fails a full check (every chunk's CRC-32), or None."""
+    try:
+        EpisodeStore(path).verify()
+    except (DamagedStoreError, IncompleteStoreError) as e:
+        return str(e)
+    return None
 
 
 def _normalised(obj):
@@ -79,13 +90,34 @@ class EpisodeStoreWriter:
         self._done = False
         self._pending: dict = {}
         self._finished_before = False
+        # One writer at a time (another one's --overwrite included): held until finish() or abort().
+        self._lock = FolderLock(self.path, "the store").acquire()
+        try:
+            self._open(attrs, overwrite, inputs)
+        except BaseException:
+            self._lock.release()
+            raise
+
+    def _open(self, attrs, overwrite: bool, inputs) -> None:
         old = read_record(self.path) if self.durable and self.path.is_dir() else None
         if old is not None and old.get("format") == STORE_FORMAT and old.get("plan") == self.plan:
-            if old.get("complete") is True:  # the same durable write finished before: nothing to do
-                self.resumed, self._done, self._finished_before = int(old.get("n_episodes", 0)), True, True
+            if old.get("complete") is True:  # the same durable write finished before: nothing to do ...
+                damage = _damage(self.path)
+                if damage is None:
+                    self.resumed, self._done, self._finished_before = (
+                        int(old.get("n_episodes", 0)),
+                        True,
+                        True,
+                    )
+                    self._lock.release()
+                    return
+                if not overwrite:  # ... unless it was damaged since
+                    raise DamagedStoreError(
+                        f"{damage}; the store was complete but is damaged: pass --overwrite to write it again"
+                    )
+            else:
+                self._resume(old)
                 return
-            self._resume(old)
-            return
         replacing = prepare_store_output(self.path, overwrite=overwrite, inputs=inputs)
         self._dir = make_temp_dir(self.path)
         self._attrs = {
@@ -247,10 +279,13 @@ class EpisodeStoreWriter:
         self._attrs["complete"] = True
         self._commit()
         self._done = True
-        if self.durable:
-            remove_moved_aside(self.path)
-        else:
-            install_dir(self._dir, self.path)
+        try:
+            if self.durable:
+                remove_moved_aside(self.path)
+            else:
+                install_dir(self._dir, self.path)
+        finally:
+            self._lock.release()
         return self.path
 
     def abort(self) -> None:
@@ -258,6 +293,7 @@ class EpisodeStoreWriter:
         self._done = True
         if not self.durable and not self._finished_before:
             shutil.rmtree(self._dir, ignore_errors=True)
+        self._lock.release()
 
     def __len__(self) -> int:
         return self.resumed if self._finished_before else len(self._infos)

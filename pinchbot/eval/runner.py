@@ -36,10 +36,11 @@ from pinchbot.eval.sources import DEMONSTRATOR, episode_source
 from pinchbot.eval.tables import write_eval_summary
 from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M, EVAL_HEIGHTS_M
 from pinchbot.metrics import compare_clouds
-from pinchbot.perception.rig import load_rig
+from pinchbot.perception.rig import default_rig, load_rig, rig_sha256
 from pinchbot.sim.env import OBSERVATIONS, PinchPotEnv
 from pinchbot.utils.device import resolve_device
 from pinchbot.utils.executor import Executor, LocalExecutor
+from pinchbot.utils.lock import hold
 
 __all__ = ["DEMONSTRATOR", "EvalConfig", "evaluate", "make_env", "run_episode"]
 
@@ -113,6 +114,8 @@ class EvalConfig:
         for k in ("workers", "device", "save_clouds", "goals_cm", "runs"):
             d.pop(k)
         d["rollout"].pop("keep_clouds")
+        if self.observation == "cameras":  # the rig by its content: an edited rig file is another rig
+            d["rig"] = {"sha256": rig_sha256(load_rig(self.rig) if self.rig else default_rig())}
         return {"format": ed.EVAL_FORMAT, "source": source.identity(), "config": d}
 
 
@@ -200,7 +203,12 @@ def evaluate(
     resolve_device(cfg.device, "eval.device")
     source = episode_source(policy)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    with hold(out_dir, "the evaluation folder"):  # one evaluation (or robot run) per folder at a time
+        out_dir.mkdir(parents=True, exist_ok=True)
+        return _evaluate(source, out_dir, cfg, cache_dir, progress, executor)
+
+
+def _evaluate(source, out_dir: Path, cfg: EvalConfig, cache_dir, progress: bool, executor) -> list[dict]:
     cache_dir = str(cache_dir or out_dir / ed.GOAL_CACHE)
     aside = ed.claim(out_dir, json.loads(json.dumps(cfg.fingerprint(source))))
     if aside is not None:

@@ -296,6 +296,16 @@ def _represent_list(dumper, data):
 _RigDumper.add_representer(list, _represent_list)
 
 
+def rig_sha256(rig: Rig) -> str:
+    """SHA-256 of a rig's content (every camera and setting as written to a file; not its path or
+    comments): what evaluations and robot runs are keyed on, so an edited rig is never mixed in."""
+    import hashlib
+    import json
+
+    text = json.dumps(rig_to_dict(rig), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def default_rig() -> Rig:
     """The packaged default rig (``pinchbot/configs/rig-default.yaml``): four D415-like side
     cameras around the stage and a wrist camera looking down into the bowl from the observation pose."""

@@ -29,9 +29,10 @@ from pathlib import Path
 from pinchbot.pipeline.budgets import BUDGETS, Variant
 from pinchbot.pipeline.demo_report import write_report
 from pinchbot.pipeline.experiments import Experiment
+from pinchbot.utils.lock import FolderLock
 
 DEMO_GOALS_CM = (7.0, 8.0, 9.0, 10.0, 11.0, 12.0)
-# Camera observations cost the demo about 4.5 minutes on 2 idle cores (15.5 vs 11 min, README),
+# Camera observations cost the demo about 4.5 minutes on 2 idle cores (15.5 vs 11 min, docs/perception.md),
 # under the 5 minutes that make them worth it: they are what a robot sees.
 DEMO_OBSERVATION = "cameras"
 # Stage durations [s] for the time-left estimate, measured on 2 idle cores (oracle observations;
@@ -88,6 +89,7 @@ def run_demo(
     five-camera rig's fused clouds, what a robot sees; docs/perception.md) or "oracle" (exact surface
     samples; about 4.5 minutes faster)."""
     budget = replace(demo_budget(quick), observation=observation)
+    lock = FolderLock(out, "the demo folder").acquire()  # noqa: F841  (held until this call returns)
     exp = Experiment(Path(out), budget, workers=workers)
     variant = Variant("pointnet")
     plan = dict(QUICK_PLAN_S if quick else PLAN_S)

@@ -53,7 +53,8 @@ from pinchbot.sim.camera_episodes import observe_store
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.sim.env import OBSERVATIONS
 from pinchbot.utils.executor import LocalExecutor
-from pinchbot.utils.io import atomic_write_json
+from pinchbot.utils.io import atomic_write_json, read_json
+from pinchbot.utils.lock import FolderLock
 
 # Planning figures, measured on 2 idle cores (docs/experiments.md, "Running them"): the
 # cpu-small recipe's training speed at batch 16 [steps/s], one closed-loop action of an evaluation
@@ -94,6 +95,7 @@ class Experiment:
             )
         if seen is None:
             mark.write_text(self.budget.observation + "\n")
+        check_budget_record(self.out, self.budget)
         self.shared = Path(self.shared) if self.shared is not None else self.out
 
     def say(self, msg: str) -> None:
@@ -374,6 +376,7 @@ def run_experiment(
         EvalConfig(goals_cm=goals_cm or b.goals_cm, heights_m=heights_m or b.heights_m)
         b = replace(b, goals_cm=tuple(goals_cm or b.goals_cm), heights_m=tuple(heights_m or b.heights_m))
     ablation_goals = tuple(goals_cm) if goals_cm else (10.0,)
+    lock = FolderLock(out, "the experiment folder").acquire()  # noqa: F841  (held until this call returns)
     exp = Experiment(Path(out), b, workers=workers)
     t0 = time.time()
     tables = exp.out / "tables"
@@ -415,6 +418,41 @@ def _torch_threads(n: int) -> None:
     import torch
 
     torch.set_num_threads(n)
+
+
+# Budget fields that build what an experiment folder caches by name (demonstrations, encoders, policies,
+# T-SNE clouds); goals, heights, runs, workers and device may differ between calls on one folder.
+BUDGET_RECORD = "budget.json"
+_RECIPE_FIELDS = (
+    "n_demos",
+    "train_preset",
+    "train_overrides",
+    "encoder_preset",
+    "pretrain_steps",
+    "pretrain_overrides",
+    "max_actions",
+    "tsne_rotation_step_deg",
+    "tsne_max_points",
+    "observation",
+)
+
+
+def check_budget_record(out: Path, budget: Budget) -> None:
+    """Record the budget's recipe in ``out/budget.json``, or refuse one that differs from the recorded one."""
+    recipe = json.loads(json.dumps({k: getattr(budget, k) for k in _RECIPE_FIELDS}))
+    path = out / BUDGET_RECORD
+    if not path.exists():
+        atomic_write_json(path, {"budget": budget.name, "recipe": recipe})
+        return
+    old = read_json(path)
+    old_recipe = old.get("recipe") if isinstance(old, dict) else None
+    if old_recipe != recipe:
+        diff = [k for k in _RECIPE_FIELDS if (old_recipe or {}).get(k) != recipe.get(k)]
+        shown = ", ".join(f"{k}: {(old_recipe or {}).get(k)!r} -> {recipe.get(k)!r}" for k in diff[:3])
+        raise ValueError(
+            f"{out} holds results of the {old.get('budget') if isinstance(old, dict) else '?'} budget, not "
+            f"{budget.name} ({shown}); use another --out for this budget"
+        )
 
 
 def _train_job(job: tuple) -> Path:

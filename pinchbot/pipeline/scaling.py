@@ -32,6 +32,7 @@ from pinchbot.pipeline.budgets import Budget, Variant
 from pinchbot.pipeline.demo import DEMO_TRAIN_OVERRIDES
 from pinchbot.pipeline.experiments import Experiment
 from pinchbot.utils.io import atomic_save_figure, atomic_write_text
+from pinchbot.utils.lock import FolderLock
 
 SCALING_GOALS_CM = (8.0, 9.0, 10.0, 11.0, 12.0)
 SCALING_RUNS = 3
@@ -76,6 +77,7 @@ def run_scaling(
     if not demos or demos[0] < 1:
         raise ValueError(f"--demos must be positive numbers of demonstrations, got {demos}")
     variant = Variant("pointnet")
+    lock = FolderLock(out, "the experiment folder").acquire()  # noqa: F841  (held until this call returns)
     rows = []
     for n in demos:
         budget = scaling_budget(base, n, goals_cm, runs)

@@ -37,6 +37,7 @@ from pinchbot.robot.primitive import plan_release
 from pinchbot.robot.safety import check_action, check_waypoints
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.utils.io import atomic_write_json
+from pinchbot.utils.lock import FolderLock
 
 KEYS = {"n": "next pinch", "u": "undo last", "e": "end episode", "a": "abort"}
 
@@ -169,6 +170,14 @@ def record_demonstrations(
     robot: Robot, source, out, prompter, height_m: float, seed: int = 0, say=print
 ) -> Path | None:
     """Record episodes until the person aborts; returns the store (None if no episode ended)."""
+    lock = FolderLock(out, "the recording").acquire()  # one session per store (its journal included)
+    try:
+        return _record_session(robot, source, out, prompter, height_m, seed, say)
+    finally:
+        lock.release()
+
+
+def _record_session(robot: Robot, source, out, prompter, height_m: float, seed: int, say) -> Path | None:
     cfg = robot.config
     tag = "sim" if robot.name.startswith("sim") else "real"
     if Path(out).exists() and not journal_root(out).is_dir():

@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import math
+import os
 import shutil
 import signal
 import threading
@@ -37,6 +38,7 @@ import numpy as np
 from pinchbot.config import ConfigError, load_config, save_config, to_dict
 from pinchbot.utils.checkpoint import load_state, load_weights, save_state, save_weights
 from pinchbot.utils.io import atomic_directory, atomic_write_json, read_json
+from pinchbot.utils.lock import FolderLock
 
 CONFIG = "config.yaml"
 RUN_INFO = "run.json"
@@ -66,6 +68,11 @@ class TrainingRun:
     def __init__(self, out: str | Path, cfg, resume: bool = True, may_change: tuple = ()):
         self.out = Path(out)
         self.cfg = cfg
+        # One trainer per folder: held while this object lives (the trainer's call), or until close().
+        # The ranks of one distributed job (``accelerate launch``: RANK > 0) write under rank 0's lock.
+        self.lock = FolderLock(self.out, "the run")
+        if int(os.environ.get("RANK", "0") or 0) == 0:
+            self.lock.acquire()
         self.exists = (self.out / CONFIG).exists()
         if self.exists:
             if not resume:
@@ -82,6 +89,10 @@ class TrainingRun:
         self.out.mkdir(parents=True, exist_ok=True)
         self.remove_leftovers()
         self.resuming = (self.out / CHECKPOINT / STATE).exists()
+
+    def close(self) -> None:
+        """Release the folder's lock (also done when the object is deleted or the process ends)."""
+        self.lock.release()
 
     # ------------------------------------------------------------------ folder
     def remove_leftovers(self) -> None:
