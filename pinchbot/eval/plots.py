@@ -14,7 +14,7 @@ import numpy as np
 from pinchbot.eval.eval_dir import clouds_path, final_metrics, load_episodes
 from pinchbot.metrics import bowl_axis_xy
 from pinchbot.utils.io import atomic_save_figure
-from pinchbot.utils.training import loss_plateau, read_loss_curve
+from pinchbot.utils.training import loss_plateau, plateau_step, read_loss_curve
 
 SLAB_M = 0.006
 
@@ -87,7 +87,9 @@ def plot_metric_curves(variants: dict, out_png: str | Path, goal_cm: float | Non
 
 def plot_training_losses(runs: dict, out_png: str | Path, window: int = 1000) -> Path:
     """Training loss against step for each run (log scale), each labelled with its plateau figure:
-    the mean loss of the last ``window`` steps and how much lower it is than the ``window`` before.
+    the mean loss of the last ``window`` steps, how much lower it is than the ``window`` before, and
+    the step at which it reached the plateau (:func:`pinchbot.utils.training.plateau_step`, marked
+    with a dot) or "no plateau".
 
     runs: {label: run_dir} (runs without a ``log.csv`` yet are left out)."""
     plt, fig, ax = _figure(figsize=(8, 4.5))
@@ -96,9 +98,13 @@ def plot_training_losses(runs: dict, out_png: str | Path, window: int = 1000) ->
         if not steps:
             continue
         plateau = loss_plateau(steps, loss, window)
+        reached = plateau_step(list(zip(steps, loss)), window)
         if plateau is not None:
             label = f"{label}: {plateau[0]:.3f}, {100 * plateau[1]:+.1f} % over the last {window}"
-        ax.plot(steps, loss, label=label, linewidth=1)
+            label += f", plateau at {reached}" if reached is not None else ", no plateau"
+        (line,) = ax.plot(steps, loss, label=label, linewidth=1)
+        if reached is not None:
+            ax.plot([reached], [loss[steps.index(reached)]], "o", color=line.get_color(), markersize=4)
     ax.set(xlabel="training step", ylabel="loss (per logged interval)", yscale="log", title="Training loss")
     ax.legend(fontsize=7)
     return _save(plt, fig, out_png)
