@@ -15,6 +15,7 @@ from pathlib import Path
 
 from pinchbot.pipeline.budgets import BUDGETS, table1_spec, table3_spec
 from pinchbot.pipeline.experiments import Experiment, format_minutes, record_run, run_experiment
+from pinchbot.utils.lock import FolderLock
 
 CHAIN = ("table3", "table1", "table2", "fig-shapes", "fig-tsne", "claims")
 # The wall-time limit of a budget's whole chain on 2 idle cores, from an empty folder [s].
@@ -70,14 +71,15 @@ def run_chain(
         raise ValueError(f"budget must be one of {sorted(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget] if device is None else replace(BUDGETS[budget], device=device)
     b = b if observation is None else replace(b, observation=observation)
-    exp = Experiment(Path(out), b, workers=workers)
-    exp.say(chain_plan_text(exp, jobs))
-    if plan_only:
-        return []
-    t0, paths = time.time(), []
-    for name in CHAIN:
-        paths += run_experiment(
-            name, out, budget=budget, workers=workers, device=device, observation=observation, jobs=jobs
-        )
-    record_run(exp, "all", time.time() - t0, paths)
-    return paths
+    with FolderLock(out, "the experiment folder"):  # one writer for the whole chain, not per step
+        exp = Experiment(Path(out), b, workers=workers)
+        exp.say(chain_plan_text(exp, jobs))
+        if plan_only:
+            return []
+        t0, paths = time.time(), []
+        for name in CHAIN:
+            paths += run_experiment(
+                name, out, budget=budget, workers=workers, device=device, observation=observation, jobs=jobs
+            )
+        record_run(exp, "all", time.time() - t0, paths)
+        return paths

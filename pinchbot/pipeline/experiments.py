@@ -335,7 +335,9 @@ def write_claims(out: str | Path, metrics=("cd",)) -> list[Path]:
     for table, spec in (("I", table1_spec()), ("II", table1_spec()), ("III", table3_spec())):
         for labels, v, proj in spec:
             rows[(table, labels)] = TableRow(labels, variant_eval_dir(out, v, proj), variant_run_dir(out, v))
-    return list(claims_table(rows, metrics).write(out / "tables"))
+    # Not while another process writes the folder: its evaluations would be read half-finished.
+    with FolderLock(out, "the experiment folder"):
+        return list(claims_table(rows, metrics).write(out / "tables"))
 
 
 def run_experiment(
