@@ -5,12 +5,14 @@ parent); everything else in this process, on tiny stores."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pinchbot.cli import main
@@ -193,3 +195,382 @@ def test_the_lock_is_reentrant_within_a_process_and_released_when_the_holder_die
     proc.wait(timeout=30)
     with hold(folder):  # the kernel dropped the dead holder's lock: nothing stale
         assert holder(folder) == os.getpid()
+
+
+# -- a tiny trained policy, for the cases about what a run loads and resumes ----------------------
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    from tiny_configs import CLOSED_LOOP_POLICY
+
+    from pinchbot.config import load_config
+    from pinchbot.policy.train import TrainConfig, train_policy
+
+    root = tmp_path_factory.mktemp("policy")
+    store = root / "demos.zarr"
+    write_episodes(store, [synthetic_episode(6, 512, seed=s, diameter_m=d) for s, d in [(0, 0.08), (1, 0.1)]])
+    cfg = load_config(TrainConfig, None, CLOSED_LOOP_POLICY)
+    return train_policy(cfg, str(store), root / "run", progress=False)
+
+
+def _copy_run(run: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(run, dst)
+    return dst
+
+
+# -- case 9: weights verified at load -------------------------------------------------------------
+def test_a_weight_file_with_a_zeroed_block_is_an_error_naming_it(tiny_run, tmp_path):
+    from pinchbot.policy.loading import load_policy
+    from pinchbot.utils.checkpoint import DamagedWeightsError, load_weights, read_weights_manifest
+
+    run = _copy_run(tiny_run, tmp_path / "run")
+    assert {"ema.safetensors", "model.safetensors"} <= set(read_weights_manifest(run))
+    assert "state.safetensors" in read_weights_manifest(run / "checkpoint")
+    load_policy(run)  # intact
+    ema = run / "ema.safetensors"
+    data = bytearray(ema.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 256] = bytes(256)  # same size, a block of zeros in the tensors
+    ema.write_bytes(bytes(data))
+    with pytest.raises(DamagedWeightsError, match=r"ema\.safetensors: damaged: its SHA-256"):
+        load_policy(run)
+    ckpt = run / "checkpoint" / "model.safetensors"
+    with open(ckpt, "r+b") as f:  # truncated: the size says so before any hashing
+        f.truncate(ckpt.stat().st_size - 10)
+    with pytest.raises(DamagedWeightsError, match=r"checkpoint/model\.safetensors: damaged: it has"):
+        load_weights(ckpt)
+
+
+def test_a_rewritten_weight_file_verifies_and_a_damaged_tail_is_named(tmp_path):
+    import torch
+
+    from pinchbot.utils.checkpoint import load_weights, save_weights
+
+    path = tmp_path / "w.safetensors"
+    save_weights(path, {"a": torch.zeros(64)})
+    save_weights(path, {"a": torch.ones(64)})  # the manifest follows the file
+    assert torch.equal(load_weights(path)[0]["a"], torch.ones(64))
+    data = bytearray(path.read_bytes())
+    data[-8:] = bytes(8)
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="w.safetensors: damaged"):
+        load_weights(path)
+
+
+# -- case 3: `pinchbot run` keyed like `pinchbot eval` --------------------------------------------
+def test_pinchbot_run_refuses_a_finished_record_of_other_settings(tiny_run, tmp_path, capsys):
+    import torch
+
+    out, cache = tmp_path / "run", tmp_path / "goals"
+    args = ["run", "--robot", "sim", "--policy", str(tiny_run), "--goal", "9", "--max-actions", "1"]
+    args += ["--out", str(out), "--goal-cache", str(cache)]
+    threads = torch.get_num_threads()
+    try:
+        assert main([*args, "--dry-run"]) == 0
+        first = capsys.readouterr().out
+        assert main([*args, "--dry-run"]) == 0  # the same command: the finished record
+        assert capsys.readouterr().out.splitlines()[-1] == first.splitlines()[-1]
+        for extra, word in ([[], "dry_run: True -> False"], [["--dry-run", "--no-projection"], "rollout"]):
+            assert main([*args, *extra]) == 2
+            err = capsys.readouterr().err
+            assert "other settings" in err and word in err and len(err.strip().splitlines()) == 1, err
+        retrained = _copy_run(tiny_run, tmp_path / "retrained")
+        from pinchbot.utils.checkpoint import load_weights, save_weights
+
+        tensors, meta = load_weights(retrained / "ema.safetensors")
+        save_weights(retrained / "ema.safetensors", {k: v + 1e-3 for k, v in tensors.items()}, meta)
+        other = [a if a != str(tiny_run) else str(retrained) for a in args]
+        assert main([*other, "--dry-run"]) == 2
+        assert "policy" in capsys.readouterr().err
+    finally:
+        torch.set_num_threads(threads)
+
+
+# -- case 4: a resumed simulated episode equals the uninterrupted one ------------------------------
+def test_an_interrupted_simulated_run_restarts_and_ends_bit_identical(tiny_run, tmp_path):
+    from pinchbot.control.rollout import RolloutConfig
+    from pinchbot.eval import eval_dir
+    from pinchbot.policy.loading import load_policy
+    from pinchbot.robot.config import load_robot_config
+    from pinchbot.robot.run import EpisodeSpec, run_on_robot
+    from pinchbot.robot.sim_backend import SimRobot
+    from pinchbot.robot.sources import SimOracleSource
+
+    class InterruptedArm(SimRobot):
+        def execute(self, waypoints, on_segment=None):
+            if self.world.n_pinches == 1 and any(w.phase == "approach" for w in waypoints):
+                raise KeyboardInterrupt  # Ctrl-C before the second pinch
+            super().execute(waypoints, on_segment)
+
+    goal = synthetic_episode(1, 512, seed=5, diameter_m=0.09).clouds[-1]
+    spec = EpisodeSpec("ep", goal, 0.06, env_seed=3, policy_seed=3)
+    cfg = RolloutConfig(max_actions=2, gamma_threshold=0.999)
+    said = []
+
+    def episode(robot_cls, out):
+        robot = robot_cls(load_robot_config("robot-sim"))
+        policy = load_policy(tiny_run)
+        source = SimOracleSource(n_points=512)  # the policy's size: a quick final EMD
+        return run_on_robot(robot, source, policy, spec, out, eval_dir, cfg, say=said.append)
+
+    straight = episode(SimRobot, tmp_path / "straight")
+    assert straight["n_actions"] >= 2  # else there is nothing to interrupt after pinch 1
+    with pytest.raises(KeyboardInterrupt):
+        episode(InterruptedArm, tmp_path / "killed")
+    resumed = episode(SimRobot, tmp_path / "killed")
+    assert resumed["restarted_after"] == [1] and "restarting the simulated episode" in said[0]
+    volatile = (
+        "wall_time_s",
+        "planning_time_s",
+        "execution_time_s",
+        "journal",
+        "restarted_after",
+        "timings_s",
+    )
+
+    def strip(x):
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if k not in volatile}
+        return [strip(v) for v in x] if isinstance(x, list) else x
+
+    assert strip(straight) == strip(resumed)
+    with (
+        np.load(tmp_path / "straight/episodes/ep.npz") as a,
+        np.load(tmp_path / "killed/episodes/ep.npz") as b,
+    ):
+        np.testing.assert_array_equal(a["clouds"], b["clouds"])
+
+
+# -- case 5: steering resumes only on the base it started from ------------------------------------
+def test_steering_refuses_to_resume_on_a_retrained_base(tiny_run, tmp_path):
+    from pinchbot.steer.train import _copy_base
+    from pinchbot.utils.checkpoint import load_weights, save_weights
+
+    base = _copy_run(tiny_run, tmp_path / "base")
+    out = tmp_path / "steer"
+    out.mkdir()
+    first = _copy_base(base, out)
+    assert _copy_base(base, out) == first  # the same base: resumes
+    load_weights(out / "ema.safetensors")  # the copy verifies itself
+    tensors, meta = load_weights(base / "ema.safetensors")
+    save_weights(base / "ema.safetensors", {k: v * 0.5 for k, v in tensors.items()}, meta)  # retrained
+    with pytest.raises(ValueError, match="steers another version of .*ema.safetensors changed"):
+        _copy_base(base, out)
+
+
+# -- case 6: camera evaluations keyed on the rig's content ----------------------------------------
+def test_camera_evaluations_are_keyed_on_the_rigs_content_not_its_path(tmp_path):
+    import yaml
+
+    from pinchbot.eval.runner import EvalConfig
+    from pinchbot.eval.sources import DemonstratorSource
+    from pinchbot.perception.rig import DEFAULT_RIG_PATH
+
+    a, b = tmp_path / "a.yaml", tmp_path / "b.yaml"
+    text = Path(DEFAULT_RIG_PATH).read_text()
+    a.write_text(text)
+    b.write_text(text)
+
+    def key(rig):
+        return EvalConfig(observation="cameras", rig=str(rig)).fingerprint(DemonstratorSource())
+
+    assert key(a) == key(b)  # same rig at another path
+    doc = yaml.safe_load(text)
+    doc["cameras"][0]["fx"] = float(doc["cameras"][0]["fx"]) + 5.0
+    b.write_text(yaml.safe_dump(doc))
+    assert key(a) != key(b)  # an edited rig is another rig
+
+
+# -- case 7: experiment folders record their budget -----------------------------------------------
+def test_an_experiment_folder_refuses_another_budget(tmp_path):
+    from dataclasses import replace
+
+    from pinchbot.pipeline.budgets import BUDGETS
+    from pinchbot.pipeline.experiments import Experiment
+
+    Experiment(tmp_path / "exp", BUDGETS["tiny"])
+    Experiment(tmp_path / "exp", replace(BUDGETS["tiny"], goals_cm=(9.0,), device="cpu"))  # evaluation only
+    with pytest.raises(ValueError, match="holds results of the tiny budget, not small.*n_demos"):
+        Experiment(tmp_path / "exp", BUDGETS["small"])
+
+
+# -- case 11: children die with their parent ------------------------------------------------------
+def test_a_sigkilled_parent_leaves_no_worker_and_no_resource_tracker(tmp_path):
+    import signal
+
+    psutil = pytest.importorskip("psutil")
+    script = "import time\nfrom pinchbot.utils.executor import LocalExecutor\n"
+    script += "list(LocalExecutor(2).map(time.sleep, [60, 60]))\n"
+    proc = subprocess.Popen([sys.executable, "-c", script], env=ENV)
+    try:
+        deadline = time.time() + 60
+        children = []
+        while time.time() < deadline and len(children) < 3:  # the resource tracker and two workers
+            children = psutil.Process(proc.pid).children(recursive=True)
+            time.sleep(0.1)
+        assert len(children) >= 3, children
+        time.sleep(1.0)  # the workers past their start-up (where the parent-death signal is set)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+
+    def alive(p):
+        try:
+            return p.status() != psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return False
+
+    deadline = time.time() + 15
+    while time.time() < deadline and any(alive(p) for p in children):
+        time.sleep(0.1)
+    assert not [p.pid for p in children if alive(p)]
+
+
+# -- cases 10, 12-16: one line each ---------------------------------------------------------------
+def test_config_and_run_files_that_are_not_what_they_claim_are_one_line_errors_naming_them(
+    tiny_run, tmp_path
+):
+    from pinchbot.config import ConfigError, load_config
+    from pinchbot.policy.loading import load_policy
+    from pinchbot.policy.train import TrainConfig
+
+    for name, content in [
+        ("syntax.yaml", b"train: {steps: [1, 2\n"),
+        ("tag.yaml", b"train: !!python/object/apply:os.system ['echo owned']\n"),
+        ("bytes.yaml", bytes(range(256)) * 4),
+    ]:
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(ConfigError, match=f"{name}: not valid YAML"):
+            load_config(TrainConfig, str(tmp_path / name))
+    run = _copy_run(tiny_run, tmp_path / "run")
+    (run / "normalizer.json").write_text('{"action": [1, 2')
+    with pytest.raises(ValueError, match="normalizer.json: not a valid normaliser file"):
+        load_policy(run)
+    (run / "policy.yaml").write_text("!!python/object:os.system {}\n")
+    with pytest.raises(ValueError, match="policy.yaml: not valid YAML"):
+        load_policy(run)
+
+
+def test_bad_command_line_values_are_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    from pinchbot.cli import _expected
+
+    for args in (
+        ["experiment", "table1", "--out", str(tmp_path / "x"), "--jobs", "0"],
+        ["experiment", "table1", "--out", str(tmp_path / "x"), "--jobs", "-3"],
+        ["experiment", "table1", "--out", str(tmp_path / "x"), "--workers", "0"],
+        [
+            "record",
+            "--robot",
+            "sim",
+            "--hand",
+            "scripted",
+            "--out",
+            str(tmp_path / "r.zarr"),
+            "--max-pinches",
+            "0",
+        ],
+        [
+            "record",
+            "--robot",
+            "sim",
+            "--hand",
+            "scripted",
+            "--out",
+            str(tmp_path / "r.zarr"),
+            "--max-pinches",
+            "-1",
+        ],
+    ):
+        monkeypatch.setenv("PINCHBOT_DEBUG", "false")  # "false" is not "on"
+        assert main(args) == 2
+        out, err = capsys.readouterr()
+        assert "must be >= 1" in err and "Traceback" not in err and not out.strip(), (args, out, err)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "r.zarr").exists()
+    # a missing extra (steer without [rl], --executor ray without [ray]) is one line, its message kept
+    assert _expected(ImportError("pinchbot steer needs Stable-Baselines3: pip install 'pinchbot[rl]'"))
+    assert not _expected(ImportError("No module named 'pinchbot.nothing'"))  # a bug keeps its traceback
+
+
+def test_record_at_the_end_of_input_is_a_sentence_not_eoferror(monkeypatch):
+    import io
+
+    from pinchbot.robot.record import KeyboardPrompter
+
+    monkeypatch.setattr(sys, "stdin", io.StringIO(""))
+    with pytest.raises(ValueError, match="end of input .* run the same command again"):
+        KeyboardPrompter().ask("pinch", "next?", "nuea", 0, 0)
+
+
+def test_a_damaged_goal_cache_file_is_rebuilt(tmp_path):
+    from pinchbot.eval.goals import demonstration
+
+    ep = demonstration(0.06, 9.0, 11, tmp_path)
+    (path,) = tmp_path.glob("*.npz")
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2 : len(data) // 2 + 64] = bytes(64)
+    path.write_bytes(bytes(data))
+    again = demonstration(0.06, 9.0, 11, tmp_path)
+    np.testing.assert_array_equal(again.clouds, ep.clouds)
+    np.testing.assert_array_equal(demonstration(0.06, 9.0, 11, tmp_path).actions, ep.actions)  # rewritten
+
+
+def test_a_file_size_limit_during_import_is_disk_full_and_the_same_command_resumes(tmp_path, capsys):
+    import resource
+
+    from pinchbot.data.legacy import export_legacy
+
+    src = export_legacy([synthetic_episode(4, 2048, seed=s) for s in range(2)], tmp_path / "raw")
+    args = ["import-legacy", str(src), "--out", str(tmp_path / "s.zarr")]
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (40_000, hard))
+    try:
+        rc = main(args)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    err = capsys.readouterr().err
+    assert rc == 2 and "disk full / file too large" in err and "Traceback" not in err, err
+    assert main(args) == 0  # nothing half-written is in the way
+    assert verify_store(tmp_path / "s.zarr")["episodes"] == 2
+
+
+def _recording(tmp_path, rgb_name="000000/cam_rgb.png", version=1, depth_unit_m=1e-4) -> Path:
+    folder = tmp_path / "frames"
+    (folder / "000000").mkdir(parents=True, exist_ok=True)
+    entry = {"rgb": rgb_name, "depth": "000000/cam_depth.png", "intrinsics": [1, 1, 1, 1], "T_base_ee": None}
+    index = {"format": "pinchbot-frames", "version": version, "depth_unit_m": depth_unit_m}
+    index["observations"] = [{"cameras": {"cam": entry}}]
+    (folder / "frames.json").write_text(json.dumps(index))
+    return folder
+
+
+def test_recorded_frames_that_are_damaged_or_leave_their_folder_are_one_line_errors(tmp_path):
+    from pinchbot.perception.recording import Recording
+
+    folder = _recording(tmp_path)
+    for content in (
+        b"",
+        b"not a png at all",
+        b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR",
+    ):  # empty, other, truncated
+        (folder / "000000" / "cam_rgb.png").write_bytes(content)
+        with pytest.raises(ValueError, match="cam_rgb.png: not a readable PNG image"):
+            Recording(folder).frames(0)
+    _recording(tmp_path, rgb_name="../../../../etc/passwd")
+    with pytest.raises(ValueError, match="leaves the recording folder; refused"):
+        Recording(folder).frames(0)
+    _recording(tmp_path, version=7)
+    with pytest.raises(ValueError, match="version 7 of the frames format"):
+        Recording(folder)
+    _recording(tmp_path, depth_unit_m=-1e-4)
+    with pytest.raises(ValueError, match="depth_unit_m must be a positive number"):
+        Recording(folder)
+
+
+def test_perceive_writes_its_ply_with_the_usual_mode(tmp_path):
+    from pinchbot.perception.cli import _write_cloud
+    from pinchbot.utils.io import default_mode
+
+    cloud = synthetic_episode(1, 64, seed=0).clouds[-1]
+    _write_cloud(cloud, tmp_path / "c.ply")
+    assert (tmp_path / "c.ply").stat().st_mode & 0o777 == default_mode(is_dir=False)

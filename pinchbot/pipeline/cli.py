@@ -194,6 +194,9 @@ def _demo(args) -> int:
 
 
 def _experiment(args) -> int:
+    if args.jobs < 1 or (args.workers is not None and args.workers < 1):  # before any plan or work
+        bad = "--jobs" if args.jobs < 1 else "--workers"
+        raise ValueError(f"{bad} must be >= 1, got {args.jobs if bad == '--jobs' else args.workers}")
     from pinchbot.eval.cli import goal_and_height_lists
     from pinchbot.pipeline.experiments import run_experiment
 
@@ -327,6 +330,7 @@ def _run_on_robot(args) -> int:
         subgoals,
         policy_name=source_of_actions.name,
         dry_run=args.dry_run,
+        identity=source_of_actions.identity(),
     )
     if args.dry_run:
         for p in rec["pinches"]:

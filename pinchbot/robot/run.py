@@ -15,7 +15,9 @@ start and sub-goal index continue from the executed count). A finished episode i
 
 from __future__ import annotations
 
+import hashlib
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -23,11 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from pinchbot.control.rollout import RolloutConfig, StepRecord, reset_policy, rollout, wasted_share
+from pinchbot.frames import N_POINTS
 from pinchbot.metrics import chamfer_mm, compare_clouds
+from pinchbot.perception.rig import rig_sha256
 from pinchbot.robot.env import RealPinchEnv
 from pinchbot.robot.interface import Robot, RobotError
 from pinchbot.robot.journal import StepJournal
 from pinchbot.utils.io import atomic_write_json
+from pinchbot.utils.lock import hold
 
 
 @dataclass
@@ -95,19 +100,77 @@ def run_on_robot(
     policy_name: str = "",
     save_clouds: bool = True,
     dry_run: bool = False,
+    identity: dict | None = None,
+    say=print,
 ) -> dict:
     """Run (or resume, or return the finished) episode ``spec``; returns its record.
 
     ``layout``: the evaluation folder's layout (``pinchbot.eval.eval_dir``: ``episode_paths``,
     ``read_record``, ``write_episode``), so these records are read and written as evaluation records.
+    ``identity``: what determines the policy's actions (``PolicySource.identity()``: a hash of its
+    weights, config and normaliser; default: ``policy_name``). A finished or interrupted episode in
+    ``out_dir`` is returned or resumed only when it was run with the same key (:func:`run_key`: that
+    identity, the loop and robot settings, dry run or not, what the robot observed); any other is refused.
     """
     cfg = cfg or RolloutConfig()
+    with hold(out_dir, "the run folder"):
+        return _run_on_robot(
+            robot, source, policy, spec, out_dir, layout, cfg, subgoals, policy_name, save_clouds, dry_run,
+            run_key(robot, source, cfg, spec, dry_run, identity or {"name": policy_name}), say,
+        )  # fmt: skip
+
+
+def source_identity(source) -> dict:
+    """What a cloud source observes: the oracle, or a rig (by its content, not its path)."""
+    rig = getattr(source, "rig", None)
+    if rig is None:
+        return {"observation": "oracle"}
+    return {"observation": "cameras", "rig_sha256": rig_sha256(rig)}
+
+
+def run_key(robot, source, cfg: RolloutConfig, spec: EpisodeSpec, dry_run: bool, identity: dict) -> dict:
+    """Everything that makes two runs of episode ``spec`` the same episode (the resume key)."""
+    key = {
+        "policy": identity,
+        "env_seed": spec.env_seed,
+        "policy_seed": spec.policy_seed,
+        "height_m": spec.height_m,
+        "goal_sha256": hashlib.sha256(np.asarray(spec.goal, np.float32).tobytes()).hexdigest(),
+        "robot": robot.name,
+        "robot_config": asdict(robot.config),
+        "dry_run": bool(dry_run),
+        "source": source_identity(source),
+        "rollout": asdict(cfg),
+    }
+    return json.loads(json.dumps(key, default=str))
+
+
+def _differences(old: dict, new: dict) -> str:
+    """The top-level fields of two keys that differ, for the one-line refusal."""
+    names = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    shown = []
+    for k in names[:4]:
+        a, b = old.get(k), new.get(k)
+        shown.append(f"{k}: {a!r} -> {b!r}" if not isinstance(a, dict) and not isinstance(b, dict) else k)
+    return ", ".join(shown)
+
+
+def _run_on_robot(
+    robot, source, policy, spec, out_dir, layout, cfg, subgoals, policy_name, save_clouds, dry_run, key, say
+) -> dict:
     t_start = time.perf_counter()
     json_path, _ = layout.episode_paths(out_dir, spec.name)
     partial = partial_path(layout, out_dir, spec.name)
     finished_record = layout.read_record(json_path)
     if finished_record is not None:
-        return finished_record
+        old_key = finished_record.get("run_key")
+        if old_key == key:
+            return finished_record
+        what = _differences(old_key, key) if isinstance(old_key, dict) else "it has no run key (older record)"
+        raise ValueError(
+            f"{json_path} holds episode {spec.name} run with other settings ({what}); use another --out "
+            "to run it with these"
+        )
     journal = StepJournal(Path(out_dir) / "robot" / spec.name)
     meta = {
         "policy": policy_name,
@@ -116,16 +179,36 @@ def run_on_robot(
         "height_m": spec.height_m,
         "robot": robot.name,
         "rollout": asdict(cfg),
+        "run_key": key,
     }
     old = journal.read_meta()
     if old is not None and old != json.loads(json.dumps(meta)):
+        what = _differences(old.get("run_key") or {}, key) if "run_key" in old else "an older journal"
         raise ValueError(
-            f"{journal.folder} journals an episode with other settings; use another --out to run a new one"
+            f"{journal.folder} journals an episode with other settings ({what}); use another --out to run "
+            "a new one"
         )
     done = [e for e in journal.entries() if e["status"] == "executed"]
     k = len(done)
+    ended = bool(k) and (done[-1]["action"][7] > cfg.gamma_threshold or k >= cfg.max_actions)
+    if k and not ended and _resume_would_differ(robot, policy):
+        say(
+            f"{spec.name}: restarting the simulated episode from its start instead of resuming it after "
+            f"pinch {k}: the policy's sampling state (noise generator, action queue) is not journaled, so a "
+            "resumed episode would differ from an uninterrupted one"
+        )
+        restarts = [*_journal_list(journal, "restarts"), k]
+        shutil.rmtree(journal.folder)
+        journal.write_meta(meta)
+        journal.write_array("restarts", np.array(restarts, dtype=np.int64))
+        old, done, k = meta, [], 0
     env = RealPinchEnv(
-        robot, source, max_steps=cfg.max_actions, gamma_threshold=cfg.gamma_threshold, journal=journal
+        robot,
+        source,
+        n_points=getattr(source, "n_points", N_POINTS),  # the source's clouds, whatever their size
+        max_steps=cfg.max_actions,
+        gamma_threshold=cfg.gamma_threshold,
+        journal=journal,
     )
     options = {"height_m": spec.height_m, "goal_cloud": spec.goal}
     run_cfg, sub = cfg, subgoals
@@ -145,7 +228,7 @@ def run_on_robot(
         journal.write_meta(meta)
     if k:
         journal.write_array("resumes", np.array([*_resumes(journal), k], dtype=np.int64))
-    finished = k and (done[-1]["action"][7] > cfg.gamma_threshold or k >= cfg.max_actions)
+    finished = ended
     n_before = len(journal.entries())
     result = None
     try:
@@ -158,6 +241,7 @@ def run_on_robot(
         raise
     record = _record(journal, n_before, result, spec, cfg, policy_name, robot, dry_run)
     record["wall_time_s"] = time.perf_counter() - t_start
+    record["run_key"] = key
     goal = np.asarray(spec.goal, np.float32)
     record = layout.write_episode(
         out_dir, spec.name, record, _clouds(journal, result) if save_clouds else None, goal
@@ -247,6 +331,7 @@ def _robot_fields(journal, robot, dry_run, refused) -> dict:
         "dry_run": bool(dry_run),
         "robot_config": asdict(robot.config),
         "resumed_at": _resumes(journal),
+        "restarted_after": _journal_list(journal, "restarts"),
         "refused": [{"step": e["step"], "reasons": e["safety"]["refused"]} for e in refused],
         "interrupted": [
             {"step": e["step"], "phase": e.get("phase"), "error": e.get("error")}
@@ -260,9 +345,22 @@ def _robot_fields(journal, robot, dry_run, refused) -> dict:
     }
 
 
-def _resumes(journal) -> list[int]:
-    r = journal.read_array("resumes")
+def _journal_list(journal, name: str) -> list[int]:
+    r = journal.read_array(name)
     return [] if r is None else [int(v) for v in r]
+
+
+def _resumes(journal) -> list[int]:
+    return _journal_list(journal, "resumes")
+
+
+def _resume_would_differ(robot, policy) -> bool:
+    """Whether resuming this episode could give other actions than the uninterrupted run: on a simulator
+    (which restarts exactly from its seeds) with a policy whose next action depends on more than what
+    the journal keeps (a diffusion policy's noise generator and action queue). The real clay cannot be
+    restarted: a robot episode always resumes."""
+    simulated = getattr(robot, "world", None) is not None
+    return simulated and any(hasattr(policy, a) for a in ("generator", "predict_chunk"))
 
 
 def _clouds(journal, result) -> np.ndarray:

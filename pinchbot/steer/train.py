@@ -30,7 +30,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import random
-import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -47,8 +46,9 @@ from pinchbot.sim.demonstrator import EXTRAPOLATED_RANGE_M, demonstrate
 from pinchbot.steer.env import RewardConfig, SteerGoal
 from pinchbot.steer.log import plot_learning_curve, write_log
 from pinchbot.steer.vec import PIPE_ERRORS, as_loop_env, steer_vec_env
-from pinchbot.utils.checkpoint import load_state, save_state, save_weights
+from pinchbot.utils.checkpoint import copy_verified, load_state, save_state, save_weights
 from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
+from pinchbot.utils.lock import hold
 
 # Training goals are demonstrated with seeds from here (evaluation: 10_000-23_099, demonstrator
 # re-runs +500_000): goal d mm, height index i, variant k -> STEER_SEED_BASE + 1000 * d + 10 * i + k.
@@ -281,9 +281,12 @@ def _copy_base(base_run: Path, out: Path) -> str:
         if not src.exists():
             raise FileNotFoundError(f"{src}: missing; is {base_run} a finished `pinchbot train` run?")
         if not (out / name).exists():
-            tmp = out / f".{name}.tmp"
-            shutil.copyfile(src, tmp)
-            tmp.replace(out / name)
+            copy_verified(src, out / name)
+        elif (out / name).read_bytes() != src.read_bytes():  # the base was retrained at the same path
+            raise ValueError(
+                f"{out} steers another version of {base_run} (its {name} changed since the steering run "
+                "started); steer the new base into a new --out"
+            )
         h.update(name.encode() + b"\0" + (out / name).read_bytes())
     return h.hexdigest()
 
@@ -312,7 +315,8 @@ def steer(base_run: str | Path, out_dir: str | Path, cfg: SteerConfig | None = N
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # same numbers at any core count (see eval.runner)
     try:
-        return _steer(base_run, out, cfg, progress)
+        with hold(out, "the steering run"):
+            return _steer(base_run, out, cfg, progress)
     finally:
         torch.set_num_threads(threads)
 

@@ -16,11 +16,15 @@ pairs as they finish. ``initializer(*initargs)`` runs once in every worker befor
 Results do not depend on the executor or the number of workers as long as every job is a pure
 function of its item (its seeds are in the item): that is how collection and evaluation are written,
 so ``LocalExecutor(1)``, ``LocalExecutor(8)`` and ``RayExecutor()`` give identical results.
+Local worker processes die with the process that started them (:func:`die_with_parent`): a SIGKILLed
+``pinchbot experiment --jobs 2`` or ``eval --workers 4`` leaves nothing running.
 ``fn``, ``initializer`` and the items must be picklable (module-level functions).
 """
 
 from __future__ import annotations
 
+import os
+import sys
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol
 
@@ -77,8 +81,8 @@ class LocalExecutor:
         pool = ProcessPoolExecutor(
             min(self.workers, len(items)),
             mp_context=mp.get_context(self.start_method),
-            initializer=initializer,
-            initargs=initargs,
+            initializer=_start_worker,
+            initargs=(os.getpid(), initializer, initargs),
         )
         try:
             futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
@@ -88,6 +92,30 @@ class LocalExecutor:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown(wait=True)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Make this process receive SIGKILL when its parent dies (Linux ``PR_SET_PDEATHSIG``), so a killed
+    command leaves no worker behind (nor, once its workers are gone, multiprocessing's resource
+    tracker, which lives as long as a process holds its pipe). Elsewhere this does nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:  # the parent died before the prctl: nobody would signal us
+        os._exit(1)
+
+
+def _start_worker(parent_pid: int, initializer, initargs) -> None:
+    die_with_parent(parent_pid)
+    if initializer is not None:
+        initializer(*initargs)
 
 
 class _Worker:
