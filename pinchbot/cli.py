@@ -61,7 +61,10 @@ _EXPECTED_ERRNOS = {
     errno.ENOTEMPTY,
     errno.EXDEV,
     errno.ELOOP,
+    errno.EFBIG,
 }
+# ... of which these mean the disk (or a quota, or the file size limit) is full: say so plainly.
+_FULL_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
 
 
 def _expected(e: BaseException) -> bool:
@@ -75,10 +78,18 @@ def _expected(e: BaseException) -> bool:
     )
     if isinstance(e, expected):
         return True
+    if isinstance(e, ImportError) and "pip install" in str(e):  # a missing extra, named with its install
+        return True
     return isinstance(e, OSError) and e.errno in _EXPECTED_ERRNOS
 
 
 def _message(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.errno in _FULL_ERRNOS:
+        where = f" writing {e.filename}" if e.filename is not None else ""
+        return (
+            f"disk full / file too large{where} ({e.strerror}); everything finished is kept: free space "
+            "and run the same command again to resume"
+        )
     if isinstance(e, OSError) and e.strerror and e.filename is not None:
         return f"{e.filename}: {e.strerror}"
     return str(e)
@@ -97,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    debug = args.debug or os.environ.get("PINCHBOT_DEBUG", "") not in ("", "0")
+    debug = args.debug or os.environ.get("PINCHBOT_DEBUG", "").strip().lower() in ("1", "true", "yes", "on")
     try:
         code = int(args.func(args) or 0)
         sys.stdout.flush()

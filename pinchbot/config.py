@@ -46,7 +46,11 @@ def read_yaml_source(source: str | Path | None) -> dict:
         raise ConfigError(
             f"config {source!r} is neither a preset ({', '.join(preset_names())}) nor a YAML file"
         )
-    data = yaml.safe_load(path.read_text()) or {}
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (yaml.YAMLError, UnicodeDecodeError) as e:  # a syntax error, a !!python tag, binary bytes
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ConfigError(f"config file {path}: not valid YAML ({first})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a mapping at the top level")
     return data

@@ -15,6 +15,7 @@ The "demonstrator" baseline re-demonstrates the same goal with seed ``goal_seed 
 from __future__ import annotations
 
 import io
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,14 +80,17 @@ def demonstration(
             / f"demo_h{round(height_m * 1e4):04d}_d{round(diameter_cm * 10):03d}mm_s{seed}.npz"
         )
         if path.exists():
-            with np.load(path) as z:
-                return Episode(
-                    clouds=z["clouds"],
-                    actions=z["actions"],
-                    initial_height_m=float(z["height_m"]),
-                    goal_diameter_m=float(z["diameter_m"]),
-                    seed=int(z["seed"]),
-                )
+            try:
+                with np.load(path) as z:
+                    return Episode(
+                        clouds=z["clouds"],
+                        actions=z["actions"],
+                        initial_height_m=float(z["height_m"]),
+                        goal_diameter_m=float(z["diameter_m"]),
+                        seed=int(z["seed"]),
+                    )
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+                pass  # a damaged cache file (the zip's CRC, a truncation): demonstrate again and replace it
 
     ep = demonstrate(height_m=height_m, diameter_m=diameter_cm / 100.0, seed=seed)
     if path is not None:

@@ -51,7 +51,7 @@ def _write_cloud(cloud, path: Path) -> None:
 
     import numpy as np
 
-    from pinchbot.utils.io import atomic_write_bytes
+    from pinchbot.utils.io import atomic_write_bytes, default_mode
 
     if path.suffix == ".npy":
         import io
@@ -69,6 +69,7 @@ def _write_cloud(cloud, path: Path) -> None:
         if not o3d.io.write_point_cloud(tmp, pcd):
             os.unlink(tmp)
             raise ValueError(f"{path}: could not write the point cloud")
+        os.chmod(tmp, default_mode(is_dir=False))  # mkstemp's 0600 -> the usual 0644
         os.replace(tmp, path)
     else:
         raise ValueError(f"{path}: --out must end in .ply or .npy")
@@ -126,6 +127,10 @@ def _perceive(args) -> int:
 
 
 def _calibrate(args) -> int:
+    if not 0.0 <= args.board_lift_mm <= 500.0:  # the board lies on the stage top or on a spacer above it
+        raise ValueError(
+            f"--board-lift-mm must be within 0-500 mm above the stage top, got {args.board_lift_mm}"
+        )
     import numpy as np
 
     from pinchbot.perception.calibration import BoardSpec, board_on_stage, calibrate_fixed_camera

@@ -47,8 +47,21 @@ def _read_png(path: Path) -> np.ndarray:
 
     if not path.exists():
         raise FileNotFoundError(f"{path}: image listed in {INDEX} is missing")
-    with Image.open(path) as im:
-        return np.asarray(im)
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im)
+    except (OSError, ValueError, SyntaxError) as e:  # PIL: UnidentifiedImageError, truncated data, ...
+        raise ValueError(f"{path}: not a readable PNG image ({e})") from None
+
+
+def _inside(folder: Path, name) -> Path:
+    """``folder / name`` for an image path from ``frames.json``; a path that leaves the folder is refused."""
+    if not isinstance(name, str):
+        raise TypeError(f"image path {name!r} is not a string")
+    path = (folder / name).resolve()
+    if not path.is_relative_to(folder.resolve()):
+        raise ValueError(f"{folder / INDEX}: image path {name!r} leaves the recording folder; refused")
+    return path
 
 
 class FrameRecorder:
@@ -118,7 +131,20 @@ class Recording:
         data = read_json(index)
         if not isinstance(data, dict) or data.get("format") != FRAMES_FORMAT:
             raise ValueError(f"{index}: not a {FRAMES_FORMAT} index")
-        self.depth_unit_m = float(data.get("depth_unit_m", DEPTH_UNIT_M))
+        if data.get("version", FRAMES_VERSION) != FRAMES_VERSION:
+            raise ValueError(
+                f"{index}: version {data.get('version')!r} of the frames format; this PinchBot reads version "
+                f"{FRAMES_VERSION}"
+            )
+        try:
+            self.depth_unit_m = float(data.get("depth_unit_m", DEPTH_UNIT_M))
+        except (TypeError, ValueError):
+            self.depth_unit_m = float("nan")
+        if not np.isfinite(self.depth_unit_m) or self.depth_unit_m <= 0:
+            raise ValueError(
+                f"{index}: depth_unit_m must be a positive number of metres per depth count, got "
+                f"{data.get('depth_unit_m')!r}"
+            )
         self.observations = data.get("observations") or []
         if not self.observations:
             raise ValueError(f"{self.path}: the recording holds no observations")
@@ -139,8 +165,8 @@ class Recording:
         out = []
         for name, e in self.observations[k]["cameras"].items():
             try:
-                rgb = _read_png(self.path / e["rgb"])
-                raw = _read_png(self.path / e["depth"])
+                rgb = _read_png(_inside(self.path, e["rgb"]))
+                raw = _read_png(_inside(self.path, e["depth"]))
                 if rgb.ndim == 3 and rgb.shape[2] == 4:
                     rgb = rgb[..., :3]
                 depth = raw.astype(np.float32) * np.float32(self.depth_unit_m)

@@ -42,7 +42,10 @@ def load_policy(run_dir: str | Path, device: str = "cpu", seed: int = 0, weights
     norm_path = run / rd.NORMALIZER
     if not norm_path.exists():
         raise FileNotFoundError(f"{norm_path}: no normaliser statistics in the run directory")
-    normalizer = Normalizer.from_json(norm_path.read_text())
+    try:
+        normalizer = Normalizer.from_json(norm_path.read_text())
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{norm_path}: not a valid normaliser file ({e})") from None
     weight_path = run / (rd.EMA if weights == "ema" else rd.MODEL)
     if not weight_path.exists():
         raise FileNotFoundError(

@@ -48,6 +48,9 @@ def _record_demonstrations(args) -> int:
     from pinchbot.robot.build import build_robot, height_m
     from pinchbot.robot.record import KeyboardHand, KeyboardPrompter, ScriptedHand, record_demonstrations
 
+    for name, value in (("--episodes", args.episodes), ("--max-pinches", args.max_pinches)):
+        if value is not None and value < 1:
+            raise ValueError(f"{name} must be >= 1, got {value}")
     if args.hand == "scripted" and args.robot != "sim":
         raise ValueError("--hand scripted drives the simulator only; on the Franka a person guides the arm")
     robot, source = build_robot(args.robot, args.config, args.overrides, args.rig)

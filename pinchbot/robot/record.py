@@ -52,7 +52,13 @@ class KeyboardPrompter:
 
     def ask(self, kind, message, keys, episode, pinch) -> str:
         while True:
-            key = input(f"{message} [{'/'.join(keys)}]: ").strip().lower()[:1]
+            try:
+                key = input(f"{message} [{'/'.join(keys)}]: ").strip().lower()[:1]
+            except EOFError:  # stdin ended (a pipe, Ctrl-D): stop as an abort would
+                raise ValueError(
+                    f"end of input while waiting for one of the keys {'/'.join(keys)}; every finished "
+                    "pinch is journaled: run the same command again to continue"
+                ) from None
             if key in keys:
                 return key
             print(f"  keys: {', '.join(f'{k} = {KEYS.get(k, k)}' for k in keys)}")
