@@ -211,3 +211,39 @@ def test_a_policy_retrained_at_the_same_path_is_evaluated_afresh_and_the_old_res
     assert _strip(again[0]["steps"][0]["raw_action"]) != _strip(first[0]["steps"][0]["raw_action"])
     kept = list((tmp_path / "ev" / "superseded").glob("*/episodes/goal100mm_run0.json"))
     assert len(kept) == 1 and json.loads(kept[0].read_text())["final"] == first[0]["final"]
+
+
+# Scroll to each plot not drawn yet (the report draws a plot when it nears the window) until all were.
+READY_JS = """(() => { const next = [...document.querySelectorAll("div.plot")].find(d => !d.dataset.drawn);
+  if (next) { next.scrollIntoView(); return false; } return true; })()"""
+RESULT_JS = """({
+  episodes: [...document.querySelectorAll("section.episode")].map(s => s.id),
+  drawn: [...document.querySelectorAll("section.episode div.plot.webgl")].map(d => d.dataset.drawn === "1"),
+  frames: [...document.querySelectorAll("section.episode div.plot.webgl")]
+    .filter(d => d._transitionData).map(d => d._transitionData._frames.length),
+  canvases: [...document.querySelectorAll("div.plot.webgl")].filter(d => d._fullLayout)
+    .map(d => d.querySelectorAll("canvas").length),
+  curves: document.getElementById("curves").dataset.drawn === "1",
+  webgl_missing: document.body.innerText.includes("WebGL is not supported"),
+  table_rows: document.querySelectorAll("table tbody tr").length,
+})"""
+
+
+def test_the_html_report_opens_in_a_headless_browser_without_errors_with_a_3d_view_per_episode(first_eval):
+    from browser import CHROMIUM, SKIP_REASON, open_page
+
+    from pinchbot.eval.html_report import write_eval_html
+
+    out, recs = first_eval
+    page = write_eval_html(out)
+    text = page.read_text()
+    assert page == out / "report.html" and text.count('<section class="episode"') == len(recs) == 2
+    assert "* plotly.js v" in text  # inlined: the browser below has no network to fetch it from
+    if CHROMIUM is None:
+        pytest.skip(SKIP_REASON)
+    shown, errors = open_page(page, READY_JS, RESULT_JS)
+    assert errors == []
+    assert shown["episodes"] == ["episode-0", "episode-1"] and shown["drawn"] == [True, True]
+    assert shown["curves"] and not shown["webgl_missing"] and shown["table_rows"] == 2
+    assert shown["canvases"] and all(n > 0 for n in shown["canvases"])
+    assert all(n == min(40, r["n_actions"] + 1) for n, r in zip(shown["frames"], recs))

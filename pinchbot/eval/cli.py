@@ -24,7 +24,8 @@ def register(sub) -> None:
         description="Run a trained policy closed-loop in the simulator on goal bowls made by the "
         "demonstrator with held-out seeds (>= 17000), with collision projection unless --no-projection. "
         "Writes one JSON (+ .npz of clouds) per episode under OUT/episodes, a summary table "
-        "(summary.md / .csv) and figures. Run the same command again to resume an interrupted "
+        "(summary.md / .csv), figures and report.html (every episode in 3D, self-contained). Run the "
+        "same command again to resume an interrupted "
         "evaluation; a retrained policy at the same path is not mixed with the old results. Settings are "
         "an EvalConfig (pinchbot.eval.runner): --config FILE.yaml and trailing key=value overrides "
         "(e.g. rollout.projection.margin_m=0.01) set any field; the flags below are shortcuts.",
@@ -87,7 +88,7 @@ def register(sub) -> None:
     e.add_argument(
         "--rig", default=None, help="camera rig file for --observation cameras (default: packaged)"
     )
-    e.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    e.add_argument("--no-figures", action="store_true", help="skip the PNG figures and report.html")
     e.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="EvalConfig overrides")
     e.set_defaults(func=_eval)
 
@@ -144,6 +145,7 @@ def _eval(args) -> int:
     from pathlib import Path
 
     from pinchbot.config import load_config
+    from pinchbot.eval.html_report import write_eval_html
     from pinchbot.eval.plots import eval_figures
     from pinchbot.eval.runner import EvalConfig, evaluate
     from pinchbot.eval.tables import eval_summary
@@ -152,9 +154,11 @@ def _eval(args) -> int:
     cfg = load_config(EvalConfig, args.config, eval_overrides(args))
     executor = make_executor(args.executor, cfg.workers, args.address)
     evaluate(args.policy, args.out, cfg, cache_dir=args.goal_cache, executor=executor)
+    table = eval_summary(args.out).markdown()
     if not args.no_figures:
         for path in eval_figures(args.out):
             print(f"figure: {path}")
-    print(eval_summary(args.out).markdown())
+        print(f"browsable report: {write_eval_html(args.out, table)}")
+    print(table)
     print(f"results: {Path(args.out) / 'summary.md'}")
     return 0
