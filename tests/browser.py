@@ -1,10 +1,10 @@
 """A real headless browser for tests (not a test module): Debian's Chromium driven over the Chrome
 DevTools protocol on a pipe (``--remote-debugging-pipe``: no extra package, no port).
 
-``open_page(path, ready_js)`` loads a local HTML file with the network cut off (a dead proxy: a page
-that fetches anything logs an error), waits until the JavaScript expression ``ready_js`` is true,
-and returns ``(value of result_js, errors)``: every uncaught exception, ``console.error`` /
-``console.assert`` call and browser log entry of level error, as text.
+``open_page(path, ready_js, result_js)`` loads a local HTML file with the network cut off (a dead
+proxy: a page that fetches anything logs an error), waits until the JavaScript expression
+``ready_js`` is true, and returns ``(value of result_js, errors)``: every uncaught exception,
+``console.error`` / ``console.assert`` call and browser log entry of level error, as text.
 """
 
 from __future__ import annotations
@@ -49,7 +49,11 @@ class _Pipe:
         return self.next_id
 
     def wait(self, until, deadline: float, seen: list):
-        """Read messages (all kept in ``seen``) until ``until(msg)`` is true; -> that message."""
+        """Read messages (all kept in ``seen``) until ``until(msg)`` is true; -> that message (one
+        already read, e.g. a load event that came before the navigation's answer, counts too)."""
+        for msg in seen:
+            if until(msg):
+                return msg
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -131,16 +135,14 @@ def open_page(path: str | Path, ready_js: str, result_js: str, timeout_s: float 
             pipe.call(method, session=session, deadline=deadline, seen=seen)
         pipe.call("Page.navigate", {"url": Path(path).resolve().as_uri()}, session, deadline, seen)
         pipe.wait(lambda m: m.get("method") == "Page.loadEventFired", deadline, seen)
-        while True:
-            r = pipe.call("Runtime.evaluate", {"expression": f"!!({ready_js})", "returnByValue": True}, session,
-                          deadline, seen)  # fmt: skip
-            if r["result"].get("value"):
-                break
+
+        def evaluate(expression: str):
+            params = {"expression": expression, "returnByValue": True}
+            return pipe.call("Runtime.evaluate", params, session, deadline, seen)["result"].get("value")
+
+        while not evaluate(f"!!({ready_js})"):
             time.sleep(0.25)
-        value = pipe.call(
-            "Runtime.evaluate", {"expression": f"JSON.stringify({result_js})", "returnByValue": True}, session,
-            deadline, seen,
-        )["result"]["value"]  # fmt: skip
+        value = evaluate(f"JSON.stringify({result_js})")
         return json.loads(value), _errors(seen)
     finally:
         try:
