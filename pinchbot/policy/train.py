@@ -15,8 +15,10 @@ process; with several processes the other ranks' data streams are re-seeded from
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +40,16 @@ from pinchbot.policy.modeling import PolicyModel
 from pinchbot.utils.checkpoint import load_state_dict_checked
 from pinchbot.utils.device import resolve_device
 from pinchbot.utils.io import atomic_write_text
-from pinchbot.utils.training import LR_SCHEDULES, TrainingRun, lr_schedule, train_steps
+from pinchbot.utils.training import (
+    LR_SCHEDULES,
+    PLATEAU_REL_TOL,
+    PLATEAU_WINDOW_STEPS,
+    TrainingRun,
+    lr_schedule,
+    plateau_step,
+    read_loss_curve,
+    train_steps,
+)
 
 
 @dataclass
@@ -58,6 +69,18 @@ class TrainLoopConfig:
     log_every: steps between CSV / TensorBoard rows (mean loss since the last row).
     seed: seeds weights, data order, rotations, diffusion noise.
     device: "auto" (GPU when Accelerate finds one), "cpu" or "cuda".
+    stop_at_plateau: end the run (finished) at the first checkpoint where the loss has reached its
+        plateau (``pinchbot.utils.training.plateau_step``: the mean loss of the last ``plateau_window``
+        steps within ``plateau_rel_tol`` of the window before; 1000 steps and 2 %), or at ``steps``,
+        whichever comes first.
+
+    How the steps are computed (the same optimisation; docs/training.md has the measurements):
+    precision: "auto" (bf16 autocast where the device computes bf16 natively: a CUDA GPU with bf16, a
+        CPU with AVX-512 BF16 or AMX; else fp32), "bf16" or "fp32". bf16 autocasts the forward pass;
+        the weights, gradients and optimiser stay fp32.
+    compile: "auto" (``AUTO_COMPILE``), true or false: ``torch.compile`` of the encoder and the U-Net.
+    threads: torch's intra-op threads for the run: "auto" (``AUTO_THREADS``) or a positive integer.
+    ema_every: update the EMA every this many steps (1: every step).
     """
 
     OVERRULED_BY: ClassVar[dict] = {"steps": "epochs"}  # an override of steps with epochs set: an error
@@ -76,6 +99,13 @@ class TrainLoopConfig:
     log_every: int = 10
     seed: int = 0
     device: str = "auto"
+    stop_at_plateau: bool = False
+    plateau_window: int = PLATEAU_WINDOW_STEPS
+    plateau_rel_tol: float = PLATEAU_REL_TOL
+    precision: str = "auto"
+    compile: bool | str = "auto"
+    threads: int | str = "auto"
+    ema_every: int = 1
 
     def __post_init__(self):
         check(_pos_int(self.steps), f"train.steps must be a positive integer, got {self.steps!r}")
@@ -118,6 +148,28 @@ class TrainLoopConfig:
             self.device in ("auto", "cpu", "cuda"),
             f"train.device must be 'auto', 'cpu' or 'cuda', got {self.device!r}",
         )
+        check(
+            isinstance(self.stop_at_plateau, bool),
+            f"train.stop_at_plateau must be true or false, got {self.stop_at_plateau!r}",
+        )
+        check(
+            _pos_int(self.plateau_window),
+            f"train.plateau_window must be a positive integer, got {self.plateau_window!r}",
+        )
+        check(self.plateau_rel_tol >= 0, f"train.plateau_rel_tol must be >= 0, got {self.plateau_rel_tol!r}")
+        check(
+            self.precision in PRECISIONS,
+            f"train.precision must be one of {PRECISIONS}, got {self.precision!r}",
+        )
+        check(
+            self.compile in (True, False, "auto"),
+            f"train.compile must be true, false or 'auto', got {self.compile!r}",
+        )
+        check(
+            self.threads == "auto" or _pos_int(self.threads),
+            f"train.threads must be 'auto' or a positive integer, got {self.threads!r}",
+        )
+        check(_pos_int(self.ema_every), f"train.ema_every must be a positive integer, got {self.ema_every!r}")
 
     def total_steps(self, samples_per_epoch: int, n_processes: int = 1) -> int:
         if self.epochs is None:
@@ -143,6 +195,52 @@ class TrainConfig:
     def spec(self) -> PolicySpec:
         """What the trained policy needs at run time (written to ``RUN_DIR/policy.yaml``)."""
         return PolicySpec.from_training(self.policy, self.sampler)
+
+
+PRECISIONS = ("auto", "bf16", "fp32")
+# The fields that say how the steps are computed, not what is learned: a resume may change them.
+HOW_FIELDS = ("train.device", "train.precision", "train.compile", "train.threads")
+AUTO_COMPILE = False  # measured on the CPU (docs/training.md): set by the benchmark's verdict
+AUTO_THREADS = None  # None: torch's default; set by the benchmark's verdict
+
+
+def cpu_has_bf16() -> bool:
+    """Whether this CPU computes bf16 natively (AVX-512 BF16 or AMX tiles; Linux's /proc/cpuinfo)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return any(f in flags.split() for f in ("avx512_bf16", "amx_bf16"))
+
+
+def resolve_precision(precision: str, device) -> str:
+    """``train.precision`` -> "bf16" or "fp32" on ``device`` ("auto": bf16 where it is native)."""
+    if precision != "auto":
+        return precision
+    kind = torch.device(device).type
+    if kind == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if kind == "cpu" and cpu_has_bf16() else "fp32"
+
+
+def resolve_compile(compile_: bool | str, device) -> bool:
+    """``train.compile`` -> whether to ``torch.compile`` the encoder and U-Net ("auto": ``AUTO_COMPILE``)."""
+    return AUTO_COMPILE if compile_ == "auto" else bool(compile_)
+
+
+def apply_threads(threads: int | str) -> int:
+    """Set torch's intra-op threads for ``train.threads`` ("auto": ``AUTO_THREADS`` or torch's default,
+    which an ``OMP_NUM_THREADS`` in the environment sets); -> the threads in use."""
+    if threads == "auto":
+        threads = AUTO_THREADS if "OMP_NUM_THREADS" not in os.environ else None
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    return torch.get_num_threads()
+
+
+def read_loss_rows(run_dir) -> list[tuple[int, float]]:
+    """(step, loss) rows of a run's ``log.csv`` (the plateau rule's input)."""
+    return list(zip(*read_loss_curve(run_dir)))
 
 
 def _pos_int(value) -> bool:
@@ -182,25 +280,91 @@ def train_policy(
     resume an existing run is an error. stop_after_steps: checkpoint and return after this many steps of
     this call (for time-boxed jobs); run again to continue. A non-finite loss stops with a ValueError
     naming the step; Ctrl-C / SIGTERM checkpoints the step reached, then raises KeyboardInterrupt.
+
+    The stages: ``_open_run`` (the folder, the data, the device), ``_data`` (normaliser and sampler),
+    ``PolicyTrainer`` (model, optimiser, schedule, EMA, random streams: one ``step()``), ``_restore``
+    (a resumed run's state), ``_loop`` (the shared loop with logs and checkpoints).
     """
+    opened = _open_run(cfg, data_path, out_dir, resume)
+    if opened is None:
+        return Path(out_dir)
+    out, run, info, episodes, accelerator = (
+        opened.out,
+        opened.run,
+        opened.info,
+        opened.episodes,
+        opened.accelerator,
+    )
+    tc = cfg.train
+    threads = apply_threads(tc.threads)
+    torch.manual_seed(tc.seed)
+    normalizer, sampler = _data(cfg, episodes, accelerator.device, tc.seed, out / rd.NORMALIZER)
+    samples_per_epoch = len(episodes) * sampler.n_rotations
+    total = tc.total_steps(samples_per_epoch, accelerator.num_processes)
+    trainer = PolicyTrainer(
+        cfg, sampler, total, accelerator, pretrained=None if run.resuming else cfg.policy.pretrained
+    )
+    step = _restore(trainer, run) if run.resuming else 0
+    if not run.resuming and accelerator.is_main_process:
+        run.write_config()
+        save_config(cfg.spec(), out / rd.POLICY_SPEC)
+        atomic_write_text(out / rd.NORMALIZER, normalizer.to_json() + "\n")
+    info = {
+        **{k: v for k, v in (info or {}).items() if k in ("data", "plateau_step")},
+        "step": step,
+        "total_steps": total,
+        "finished": False,
+        "data": (info or {}).get("data", opened.data_name),
+        "data_fingerprint": opened.fingerprint,
+        "episodes": len(episodes),
+        "samples_per_epoch": samples_per_epoch,
+        "speed": {"precision": trainer.precision, "compile": trainer.compiled, "threads": threads},
+    }
+    if tc.stop_at_plateau:
+        info["plateau"] = {"window": tc.plateau_window, "rel_tol": tc.plateau_rel_tol}
+    if accelerator.is_main_process:
+        run.write_info(info)
+    stop_at = total if stop_after_steps is None else min(total, step + int(stop_after_steps))
+    _loop(trainer, run, info, step, stop_at, total, progress)
+    return out
+
+
+@dataclass
+class _Opened:
+    """``_open_run``'s result."""
+
+    out: Path
+    run: TrainingRun
+    info: dict | None
+    episodes: list
+    accelerator: Accelerator
+    data_name: str
+    fingerprint: str
+
+
+def _open_run(cfg: TrainConfig, data_path, out_dir, resume: bool):
+    """Set-up: the run folder (refusing another config or other data), the episodes and the device;
+    None when the run in ``out_dir`` is already finished."""
     out = Path(out_dir)
-    run = TrainingRun(out, cfg, resume=resume, may_change=("train.device",))
+    run = TrainingRun(out, cfg, resume=resume, may_change=HOW_FIELDS)
     info = run.info()
     if run.exists and info and info.get("finished"):
-        return out
+        return None
     episodes, data_name = _episodes(data_path)
     if not episodes:
         raise ValueError(f"{data_name}: no episodes to train on")
     fingerprint = data_fingerprint(episodes)
     run.check_data(fingerprint, data_name)
-    tc = cfg.train
-    accelerator = Accelerator(cpu=resolve_device(tc.device, "train.device") == "cpu")
-    device, rank, main = accelerator.device, accelerator.process_index, accelerator.is_main_process
+    accelerator = Accelerator(cpu=resolve_device(cfg.train.device, "train.device") == "cpu")
+    return _Opened(out, run, info, episodes, accelerator, data_name, fingerprint)
 
-    torch.manual_seed(tc.seed)
+
+def _data(cfg: TrainConfig, episodes, device, seed: int, normalizer_file: Path | None = None):
+    """Data: the normaliser (read from ``normalizer_file`` when it exists: a resumed run's own; else
+    fitted on the episodes) and the sampler."""
     normalizer = (
-        Normalizer.from_json((out / rd.NORMALIZER).read_text())
-        if (out / rd.NORMALIZER).exists()
+        Normalizer.from_json(normalizer_file.read_text())
+        if normalizer_file is not None and normalizer_file.exists()
         else Normalizer.fit(
             episodes, rotation_step_deg=cfg.sampler.rotation_step_deg, action_frame=cfg.policy.action_frame
         )
@@ -210,111 +374,169 @@ def train_policy(
         normalizer,
         cfg.sampler,
         device=device,
-        seed=tc.seed,
+        seed=seed,
         canonical=cfg.policy.canonical_rotation,
         ring_direction=cfg.policy.ring_direction,
     )
-    samples_per_epoch = len(episodes) * sampler.n_rotations
-    total = tc.total_steps(samples_per_epoch, accelerator.num_processes)
+    return normalizer, sampler
 
-    model = PolicyModel(cfg.spec()).to(device)
-    if cfg.policy.pretrained and not run.resuming:
-        load_pretrained_encoder(model.encoder, cfg.policy.pretrained, cfg.policy.encoder)
-    params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay, fused=True)
-    schedule = lr_schedule(optimizer, tc.lr_scheduler, tc.warmup_steps, total)
-    ema = EMAModel(
-        model.parameters(), decay=tc.ema_max_decay, use_ema_warmup=True, power=tc.ema_power, foreach=True
+
+class PolicyTrainer:
+    """The model stage and one optimisation step, shared by ``train_policy`` and
+    ``benchmarks/bench_train.py``.
+
+    ``PolicyTrainer(cfg, sampler, total_steps, accelerator=None)`` builds the network (loading the
+    pre-trained encoder when ``pretrained`` is a folder), fused AdamW, the LR schedule, the EMA and the
+    seeded data / noise streams; ``step()`` samples a batch, computes the loss (under bf16 autocast
+    with fp32 master weights when ``precision`` resolves to bf16), back-propagates, clips, steps the
+    optimiser and the schedule, and updates the EMA every ``train.ema_every`` steps. Returns the loss.
+    """
+
+    def __init__(self, cfg: TrainConfig, sampler, total_steps: int, accelerator=None, pretrained=None):
+        tc = cfg.train
+        self.cfg, self.tc, self.sampler = cfg, tc, sampler
+        self.accelerator = accelerator or Accelerator(cpu=True)
+        device, rank = self.accelerator.device, self.accelerator.process_index
+        self.device, self.rank = device, rank
+        model = PolicyModel(cfg.spec()).to(device)
+        if pretrained:
+            load_pretrained_encoder(model.encoder, pretrained, cfg.policy.encoder)
+        self.params = [p for p in model.parameters() if p.requires_grad]
+        optimizer = torch.optim.AdamW(self.params, lr=tc.lr, weight_decay=tc.weight_decay, fused=True)
+        self.schedule = lr_schedule(optimizer, tc.lr_scheduler, tc.warmup_steps, total_steps)
+        self.ema = EMAModel(
+            model.parameters(), decay=tc.ema_max_decay, use_ema_warmup=True, power=tc.ema_power, foreach=True
+        )
+        self.g_data = torch.Generator().manual_seed(tc.seed * 7919 + 1 + rank)
+        self.g_noise = torch.Generator(device=device).manual_seed(tc.seed * 7919 + 2 + rank)
+        self.precision = resolve_precision(tc.precision, device)
+        self.compiled = resolve_compile(tc.compile, device)
+        if self.compiled:
+            # In place (Module.compile): the parameters keep their names, so checkpoints do not change.
+            # The batch size is fixed for a run, so the graphs are static; the noise is drawn outside them.
+            model.encoder.compile(dynamic=False)
+            model.unet.compile(dynamic=False)
+        self.model, self.optimizer = self.accelerator.prepare(model, optimizer)
+        self.unwrapped = self.accelerator.unwrap_model(self.model)
+        self.steps_done = 0
+
+    def autocast(self):
+        """bf16 autocast on the run's device, or nothing (fp32)."""
+        if self.precision == "bf16":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def step(self) -> torch.Tensor:
+        tc = self.tc
+        self.model.train()
+        batch = self.sampler.sample_batch(tc.batch_size, generator=self.g_data)
+        with self.autocast():
+            loss = self.model(batch, generator=self.g_noise)
+        self.accelerator.backward(loss)
+        if tc.grad_clip_norm is not None:
+            self.accelerator.clip_grad_norm_(self.params, tc.grad_clip_norm)
+        self.optimizer.step()
+        self.schedule.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        self.steps_done += 1
+        if self.steps_done % tc.ema_every == 0:
+            self.ema.step(self.unwrapped.parameters())
+        return loss.detach()
+
+    def weights(self) -> dict[str, dict]:
+        """{model.safetensors: raw weights, ema.safetensors: EMA weights} (detached copies)."""
+        raw = {k: v.detach().clone() for k, v in self.unwrapped.state_dict().items()}
+        self.ema.store(self.unwrapped.parameters())
+        self.ema.copy_to(self.unwrapped.parameters())
+        ema_state = {k: v.detach().clone() for k, v in self.unwrapped.state_dict().items()}
+        self.ema.restore(self.unwrapped.parameters())
+        return {rd.MODEL: raw, rd.EMA: ema_state}
+
+    def state(self) -> dict:
+        return {
+            "optimizer": self.optimizer.state_dict(),
+            "lr_scheduler": self.schedule.state_dict(),
+            "ema": self.ema.state_dict(),
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "data": self.g_data.get_state(),
+                "noise": self.g_noise.get_state(),
+            },
+        }
+
+
+def _restore(trainer: PolicyTrainer, run: TrainingRun) -> int:
+    """A resumed run's weights, optimiser, schedule, EMA and random streams; -> the step reached."""
+    weights, state = run.load_checkpoint()
+    load_state_dict_checked(
+        trainer.unwrapped, weights[rd.MODEL], what=f"{run.out / rd.CHECKPOINT / rd.MODEL}"
     )
-    g_data = torch.Generator().manual_seed(tc.seed * 7919 + 1 + rank)
-    g_noise = torch.Generator(device=device).manual_seed(tc.seed * 7919 + 2 + rank)
+    trainer.optimizer.load_state_dict(state["optimizer"])
+    trainer.schedule.load_state_dict(state["lr_scheduler"])
+    trainer.ema.load_state_dict(state["ema"])
+    trainer.ema.to(trainer.device)
+    step = int(state["step"])
+    trainer.steps_done = step
+    rng, seed, rank = state["rng"], trainer.tc.seed, trainer.rank
+    torch.set_rng_state(rng["torch"])
+    if rank == 0:
+        trainer.g_data.set_state(rng["data"])
+        trainer.g_noise.set_state(rng["noise"].to(trainer.g_noise.get_state().device))
+    else:
+        trainer.g_data.manual_seed(seed * 7919 + 1 + rank + 104729 * step)
+        trainer.g_noise.manual_seed(seed * 7919 + 2 + rank + 104729 * step)
+    return step
 
-    step = 0
-    if run.resuming:
-        weights, state = run.load_checkpoint()
-        load_state_dict_checked(model, weights[rd.MODEL], what=f"{out / rd.CHECKPOINT / rd.MODEL}")
-        optimizer.load_state_dict(state["optimizer"])
-        schedule.load_state_dict(state["lr_scheduler"])
-        ema.load_state_dict(state["ema"])
-        ema.to(device)
-        step = int(state["step"])
-        rng = state["rng"]
-        torch.set_rng_state(rng["torch"])
-        if rank == 0:
-            g_data.set_state(rng["data"])
-            g_noise.set_state(rng["noise"].to(g_noise.get_state().device))
-        else:
-            g_data.manual_seed(tc.seed * 7919 + 1 + rank + 104729 * step)
-            g_noise.manual_seed(tc.seed * 7919 + 2 + rank + 104729 * step)
-    elif main:
-        run.write_config()
-        save_config(cfg.spec(), out / rd.POLICY_SPEC)
-        atomic_write_text(out / rd.NORMALIZER, normalizer.to_json() + "\n")
-    info = {
-        "step": step,
-        "total_steps": total,
-        "finished": False,
-        "data": (info or {}).get("data", data_name),
-        "data_fingerprint": fingerprint,
-        "episodes": len(episodes),
-        "samples_per_epoch": samples_per_epoch,
-    }
-    if main:
-        run.write_info(info)
 
-    model, optimizer = accelerator.prepare(model, optimizer)
-    unwrapped = accelerator.unwrap_model(model)
+def _loop(
+    trainer: PolicyTrainer, run: TrainingRun, info: dict, step: int, stop_at: int, total: int, progress
+):
+    """The loop: ``train_steps`` with CSV / TensorBoard rows, checkpoints, the plateau stop and a
+    wall-time estimate after the first steps."""
+    tc, out, accelerator = trainer.tc, run.out, trainer.accelerator
+    main = accelerator.is_main_process
     logger = _Logger(out, step, enabled=main)
+    plateau = {"step": info.get("plateau_step")}
 
     def checkpoint(at_step: int) -> None:
         accelerator.wait_for_everyone()
         if not main:
             return
-        raw = {k: v.detach().clone() for k, v in unwrapped.state_dict().items()}
-        ema.store(unwrapped.parameters())
-        ema.copy_to(unwrapped.parameters())
-        ema_state = {k: v.detach().clone() for k, v in unwrapped.state_dict().items()}
-        ema.restore(unwrapped.parameters())
-        state = {
-            "optimizer": optimizer.state_dict(),
-            "lr_scheduler": schedule.state_dict(),
-            "ema": ema.state_dict(),
-            "rng": {"torch": torch.get_rng_state(), "data": g_data.get_state(), "noise": g_noise.get_state()},
-        }
-        logger.row(at_step, schedule.get_last_lr()[0], time.perf_counter() - t0)
+        logger.row(at_step, trainer.schedule.get_last_lr()[0], time.perf_counter() - t0)
         # The log first: killed in between, it runs ahead of the checkpoint (a resume drops those rows
         # and logs them again), never behind it (rows up to the checkpoint would be lost for good).
         logger.flush()
-        run.save_checkpoint({rd.MODEL: raw, rd.EMA: ema_state}, state, at_step, publish=(rd.MODEL, rd.EMA))
-        run.write_info({**info, "step": at_step, "finished": at_step >= total})
+        if tc.stop_at_plateau and plateau["step"] is None:
+            plateau["step"] = plateau_step(read_loss_rows(out), tc.plateau_window, tc.plateau_rel_tol)
+        stopped = plateau["step"] is not None and tc.stop_at_plateau
+        run.save_checkpoint(trainer.weights(), trainer.state(), at_step, publish=(rd.MODEL, rd.EMA))
+        extra = {"plateau_step": plateau["step"]} if plateau["step"] is not None else {}
+        run.write_info({**info, **extra, "step": at_step, "finished": at_step >= total or stopped})
 
     def one_step(at_step: int) -> float:
-        model.train()
-        batch = sampler.sample_batch(tc.batch_size, generator=g_data)
-        loss = model(batch, generator=g_noise)
-        accelerator.backward(loss)
-        if tc.grad_clip_norm is not None:
-            accelerator.clip_grad_norm_(params, tc.grad_clip_norm)
-        optimizer.step()
-        schedule.step()
-        optimizer.zero_grad(set_to_none=True)
-        ema.step(unwrapped.parameters())
-        loss_value = float(loss.detach())
+        loss_value = float(trainer.step())
         logger.add(loss_value)
         if progress and main and at_step + 1 == step + ESTIMATE_AFTER_STEPS and stop_at > at_step + 1:
             rate = ESTIMATE_AFTER_STEPS / (time.perf_counter() - t0)
             left = _minutes((stop_at - at_step - 1) / rate)
             print(f"train {out.name}: {rate:.2f} steps/s, about {left} left", flush=True)
         if (at_step + 1) % tc.log_every == 0:
-            logger.row(at_step + 1, schedule.get_last_lr()[0], time.perf_counter() - t0)
+            logger.row(at_step + 1, trainer.schedule.get_last_lr()[0], time.perf_counter() - t0)
         return loss_value
 
-    stop_at = total if stop_after_steps is None else min(total, step + int(stop_after_steps))
     if progress and main:
         how = f"train.epochs={tc.epochs}" if tc.epochs is not None else "train.steps"
+        speed = info["speed"]
         print(
             f"train {out.name}: {total} steps planned ({how}; batch {tc.batch_size} x "
-            f"{accelerator.num_processes} process(es)); this call runs steps {step + 1}..{stop_at}"
+            f"{accelerator.num_processes} process(es); {speed['precision']}"
+            f"{', compiled' if speed['compile'] else ''}, {speed['threads']} thread(s)); "
+            f"this call runs steps {step + 1}..{stop_at}"
+            + (
+                f"; it stops at the loss plateau ({tc.plateau_rel_tol:.0%} / {tc.plateau_window} steps)"
+                if tc.stop_at_plateau
+                else ""
+            )
         )
     t0 = time.perf_counter()
     try:
@@ -327,10 +549,10 @@ def train_policy(
             checkpoint_every=tc.checkpoint_every,
             desc=f"train {out.name}",
             progress=progress and main,
+            stop_when=(lambda: plateau["step"] is not None) if tc.stop_at_plateau else None,
         )
     finally:
         logger.close()
-    return out
 
 
 ESTIMATE_AFTER_STEPS = 20  # the wall-time estimate is printed after this many steps

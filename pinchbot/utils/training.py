@@ -339,9 +339,11 @@ def train_steps(
     checkpoint_every: int,
     desc: str,
     progress: bool = True,
+    stop_when=None,
 ) -> int:
     """Run ``loss = step_fn(step)`` for steps ``start+1 .. stop`` (``step`` counts finished steps),
-    calling ``checkpoint_fn(step)`` every ``checkpoint_every`` steps and at ``stop``.
+    calling ``checkpoint_fn(step)`` every ``checkpoint_every`` steps and at ``stop``. ``stop_when``: a
+    callable asked after each checkpoint; True ends the loop there (e.g. the loss reached its plateau).
 
     A non-finite loss raises ValueError naming the step (the last checkpoint is kept; nothing after it is
     written). Ctrl-C or SIGTERM finishes the current step, checkpoints it and raises KeyboardInterrupt.
@@ -364,6 +366,8 @@ def train_steps(
             bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
             if step % checkpoint_every == 0 or step == stop:
                 checkpoint_fn(step)
+                if stop_when is not None and stop_when():
+                    break
             if stop_request.signal is not None:
                 if step % checkpoint_every and step != stop:
                     checkpoint_fn(step)

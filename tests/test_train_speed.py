@@ -1,0 +1,167 @@
+"""The training speed-ups (docs/training.md): on by default where they help, and off they are the old
+step exactly; the plateau stop."""
+
+import pytest
+import torch
+from diffusers.training_utils import EMAModel
+from tiny_configs import TINY_POLICY
+
+from pinchbot.config import ConfigError, load_config
+from pinchbot.data.synthetic import synthetic_episode
+from pinchbot.pipeline.budgets import BUDGETS
+from pinchbot.policy import run_dir as rd
+from pinchbot.policy.modeling import PolicyModel
+from pinchbot.policy.train import (
+    PolicyTrainer,
+    TrainConfig,
+    _data,
+    cpu_has_bf16,
+    resolve_compile,
+    resolve_precision,
+    train_policy,
+)
+from pinchbot.utils.checkpoint import load_weights
+from pinchbot.utils.training import lr_schedule, read_run_info
+
+OFF = ["train.precision=fp32", "train.compile=false", "train.ema_every=1"]
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    return [synthetic_episode(10, 64, seed=s, diameter_m=d) for s, d in [(0, 0.08), (1, 0.12)]]
+
+
+def _cfg(*overrides) -> TrainConfig:
+    return load_config(TrainConfig, None, TINY_POLICY + list(overrides))
+
+
+def test_bf16_is_the_default_where_the_cpu_computes_it_natively_and_fp32_elsewhere():
+    cfg = _cfg()
+    assert cfg.train.precision == "auto"
+    want = "bf16" if cpu_has_bf16() else "fp32"
+    assert resolve_precision("auto", "cpu") == want
+    assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
+    # This project's machines have AVX-512 BF16 (lscpu): the speed-up is on here.
+    flags = open("/proc/cpuinfo").read().split()
+    assert cpu_has_bf16() == ("avx512_bf16" in flags or "amx_bf16" in flags)
+    assert resolve_compile("auto", "cpu") is False and resolve_compile(True, "cpu") is True
+
+
+def test_the_cpu_budget_trains_with_the_fast_recipe():
+    cfg = load_config(TrainConfig, BUDGETS["cpu"].train_preset, list(BUDGETS["cpu"].train_overrides))
+    assert cfg.train.batch_size >= 64 and cfg.train.precision == "auto"
+    assert cfg.policy.action_frame == "polar-step" and cfg.policy.ring_direction
+
+
+def test_with_the_switches_off_a_step_is_the_old_step_bit_for_bit(episodes):
+    """The old trainer's step, written out: sample, fp32 forward, backward, fused AdamW, schedule, EMA."""
+    cfg = _cfg("train.steps=4", "train.warmup_steps=1", *OFF)
+    tc = cfg.train
+    torch.manual_seed(tc.seed)
+    _, sampler = _data(cfg, episodes, "cpu", tc.seed)
+    trainer = PolicyTrainer(cfg, sampler, tc.steps)
+    got = [float(trainer.step()) for _ in range(tc.steps)]
+
+    torch.manual_seed(tc.seed)
+    _, sampler = _data(cfg, episodes, "cpu", tc.seed)
+    model = PolicyModel(cfg.spec())
+    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay, fused=True)
+    schedule = lr_schedule(opt, tc.lr_scheduler, tc.warmup_steps, tc.steps)
+    ema = EMAModel(model.parameters(), decay=tc.ema_max_decay, use_ema_warmup=True, power=tc.ema_power)
+    g_data = torch.Generator().manual_seed(tc.seed * 7919 + 1)
+    g_noise = torch.Generator().manual_seed(tc.seed * 7919 + 2)
+    want = []
+    for _ in range(tc.steps):
+        model.train()
+        loss = model(sampler.sample_batch(tc.batch_size, generator=g_data), generator=g_noise)
+        loss.backward()
+        opt.step()
+        schedule.step()
+        opt.zero_grad(set_to_none=True)
+        ema.step(model.parameters())
+        want.append(float(loss.detach()))
+    assert got == want
+    for (name, a), b in zip(trainer.unwrapped.state_dict().items(), model.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+    assert trainer.precision == "fp32" and not trainer.compiled
+
+
+def _losses(episodes, *overrides, steps=30):
+    cfg = _cfg(f"train.steps={max(steps, 1)}", "train.warmup_steps=1", "train.lr=3e-3", *overrides)
+    torch.manual_seed(0)
+    _, sampler = _data(cfg, episodes, "cpu", 0)
+    trainer = PolicyTrainer(cfg, sampler, cfg.train.steps)
+    return trainer, [float(trainer.step()) for _ in range(steps)]
+
+
+def test_bf16_trains_in_bf16_on_fp32_weights_and_follows_the_fp32_loss(episodes):
+    trainer, _ = _losses(episodes, "train.precision=bf16", steps=0)
+    seen = []
+    hook = trainer.unwrapped.unet.final.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
+    trainer.step()
+    hook.remove()
+    assert seen == [torch.bfloat16]  # the forward pass ran in bf16 ...
+    assert all(p.dtype == torch.float32 for p in trainer.unwrapped.parameters())  # ... on fp32 weights
+    _, bf16 = _losses(episodes, "train.precision=bf16")
+    _, fp32 = _losses(episodes, "train.precision=fp32")
+    assert bf16 != fp32
+    mean_bf16, mean_fp32 = sum(bf16[-10:]) / 10, sum(fp32[-10:]) / 10
+    assert abs(mean_bf16 - mean_fp32) < 0.1 * mean_fp32, (mean_bf16, mean_fp32)
+
+
+def test_ema_every_k_updates_the_average_every_k_steps_only(episodes):
+    cfg = _cfg("train.steps=4", "train.warmup_steps=1", "train.ema_every=2", *OFF[:2])
+    _, sampler = _data(cfg, episodes, "cpu", 0)
+    trainer = PolicyTrainer(cfg, sampler, 4)
+    counts = []
+    for _ in range(4):
+        trainer.step()
+        counts.append(trainer.ema.optimization_step)
+    assert counts == [0, 1, 1, 2]
+
+
+def test_compiled_training_keeps_the_weight_names_and_matches_eager(episodes, tmp_path):
+    pytest.importorskip("torch._inductor")
+    eager = train_policy(_cfg("train.steps=2", *OFF), episodes, tmp_path / "eager", progress=False)
+    compiled = _cfg("train.steps=2", "train.compile=true", *OFF[:1])
+    run = train_policy(compiled, episodes, tmp_path / "compiled", progress=False)
+    a, _ = load_weights(eager / rd.MODEL)
+    b, _ = load_weights(run / rd.MODEL)
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-3, atol=1e-4, msg=k)
+    assert read_run_info(run)["speed"]["compile"] is True
+
+
+def test_a_run_stops_at_its_loss_plateau_and_says_so(episodes, tmp_path):
+    # A tolerance of 100 %: the plateau is reached at the first checkpoint with two full windows.
+    rule = [
+        "train.log_every=1",
+        "train.checkpoint_every=4",
+        "train.stop_at_plateau=true",
+        "train.plateau_window=3",
+    ]
+    cfg = _cfg("train.steps=40", "train.plateau_rel_tol=1.0", *rule)
+    run = train_policy(cfg, episodes, tmp_path / "run", progress=False)
+    info = read_run_info(run)
+    assert info["finished"] is True and info["step"] == 8 and info["plateau_step"] == 6
+    assert info["plateau"] == {"window": 3, "rel_tol": 1.0}
+    assert train_policy(cfg, episodes, run, progress=False) == run  # finished: returned as is
+    strict = _cfg("train.steps=8", "train.plateau_rel_tol=0.0", *rule)
+    info = read_run_info(train_policy(strict, episodes, tmp_path / "strict", progress=False))
+    assert info["step"] == 8 and "plateau_step" not in info  # no plateau: the planned steps
+
+
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ("train.precision=fp16", "train.precision"),
+        ("train.compile=maybe", "train.compile"),
+        ("train.threads=0", "train.threads"),
+        ("train.ema_every=0", "train.ema_every"),
+        ("train.plateau_window=-1", "train.plateau_window"),
+    ],
+)
+def test_bad_speed_settings_are_one_line_errors(override, words):
+    with pytest.raises((ConfigError, ValueError), match=words):
+        _cfg(override)
