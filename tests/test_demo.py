@@ -19,6 +19,12 @@ def test_quick_demo_runs_every_stage_and_a_rerun_reuses_what_was_finished(tmp_pa
     out = tmp_path / "demo"
     first = run_demo(out, quick=True)
     assert (out / "report.md").exists() and first["figures"]
+    # report.html beside it: a 3D view of every policy episode (opened in a browser in test_eval_runner)
+    html = (out / "report.html").read_text()
+    assert (
+        first["report_html"] == str(out / "report.html") and "report.html" in (out / "report.md").read_text()
+    )
+    assert html.count('<section class="episode"') == sum(len(r["policy_files"]) for r in first["rows"])
     assert all(Path(p).exists() for p in first["figures"])
     table = first["table_markdown"]
     assert table.count("\n") >= 2 and "policy CD" in table

@@ -22,6 +22,7 @@ import numpy as np
 
 from pinchbot.control.rollout import wasted_share
 from pinchbot.eval.eval_dir import clouds_path, final_metrics, load_episodes
+from pinchbot.eval.html_report import REPORT_HTML, episode_views, write_html_report
 from pinchbot.eval.plots import plot_filmstrip, plot_metric_curves
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.sim.render import render_comparison
@@ -196,7 +197,9 @@ def update_readme(readme: Path, summary: dict) -> Path:
 def write_report(
     out: Path, policy_eval: Path, demo_eval: Path, goals_cm, observation: str = "oracle"
 ) -> dict:
-    """Write ``out/report.md`` (+ figures, ``summary.json``); returns the summary with paths."""
+    """Write ``out/report.md`` (+ figures, ``summary.json``) and ``out/report.html`` (the same table,
+    a 3D view of every policy episode, the curves: ``pinchbot.eval.html_report``); returns the
+    summary with paths."""
     out = Path(out)
     fig_dir = out / "figures"
     s = summarise(Path(policy_eval), Path(demo_eval), goals_cm, observation)
@@ -224,25 +227,31 @@ def write_report(
             f"![filmstrip]({film_png.relative_to(out)})\n"
         )
     md = table_markdown(s)
-    text = "\n".join(
-        [
-            "# PinchBot demo report",
-            "",
-            "A cpu-small goal-conditioned diffusion policy (pre-trained DP3 PointNet encoder, "
-            "2-degree rotation augmentation, stopping when the observed CD to the goal has stopped "
-            f"improving) trained on simulated demonstrations ({s['observation']} observations), evaluated "
-            "closed-loop with collision projection on goals it has not seen (demonstrator runs with "
-            "held-out seeds), against the scripted demonstrator's own runs towards the same goals.",
-            "",
-            md,
-            "",
-            verdict(s),
-            "",
-            *sections,
-        ]
-    )
+    head = [
+        "A cpu-small goal-conditioned diffusion policy (pre-trained DP3 PointNet encoder, "
+        "2-degree rotation augmentation, stopping when the observed CD to the goal has stopped "
+        f"improving) trained on simulated demonstrations ({s['observation']} observations), evaluated "
+        "closed-loop with collision projection on goals it has not seen (demonstrator runs with "
+        "held-out seeds), against the scripted demonstrator's own runs towards the same goals.",
+        "",
+        md,
+        "",
+        verdict(s),
+        "",
+    ]
+    browse = f"Every policy episode in 3D, the bowl forming over the pinches: [{REPORT_HTML}]({REPORT_HTML})."
+    text = "\n".join(["# PinchBot demo report", "", *head, browse, "", *sections])
     report = out / "report.md"
     atomic_write_text(report, text + "\n")
+    html_report = write_html_report(
+        out / REPORT_HTML,
+        "PinchBot demo report",
+        "\n".join(head),
+        episode_views(Path(policy_eval), label="policy, "),
+        curves,
+        goals_cm,
+    )
     s.update(table_markdown=md, verdict=verdict(s), report=str(report), figures=[str(p) for p in figures])
+    s["report_html"] = str(html_report)
     atomic_write_json(out / "summary.json", s)
     return s
