@@ -138,6 +138,30 @@ def test_a_steering_run_loads_as_a_steered_policy_whose_noise_is_the_sac_actors(
     assert not np.allclose(steered.actions[:n], base.actions[:n])
 
 
+def test_a_steering_run_writes_episode_return_final_cd_sac_losses_and_simulator_share_to_tensorboard(
+    steered_run,
+):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from pinchbot.steer.log import read_log
+
+    events = EventAccumulator(str(Path(steered_run) / "tb"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"episode/return", "episode/final_cd_mm", "episode/pinches", "loop/simulator_share"} <= tags
+    assert {"sac/actor_loss", "sac/critic_loss", "sac/ent_coef"} <= tags
+    log = read_log(steered_run)
+    for tag, key in (("episode/return", "return"), ("episode/final_cd_mm", "final_cd_mm")):
+        got = events.Scalars(tag)
+        assert [e.step for e in got] == [r["step"] for r in log] and len(log) >= 3
+        np.testing.assert_allclose([e.value for e in got], [r[key] for r in log], rtol=1e-6)
+    losses = events.Scalars("sac/critic_loss")  # episodes with gradient steps: after learning_starts
+    assert losses and min(e.step for e in losses) > STEER_ARGS["learning_starts"]
+    assert all(np.isfinite(e.value) for e in losses)
+    shares = [e.value for e in events.Scalars("loop/simulator_share")]
+    assert shares and all(0 < v < 1 for v in shares)
+
+
 def test_a_killed_steering_run_continues_from_its_checkpoint_to_the_uninterrupted_result(
     steered_run, base_run, tmp_path
 ):

@@ -18,7 +18,10 @@ The run directory (see :mod:`pinchbot.policy.steered` for what ``load_policy`` r
   nothing is pickled, SB3's own ``.save()`` zip is not used; the SAC state is written last and
   names its replay file (``replay_<step>.npz``), so a kill mid-checkpoint leaves the previous one whole;
 * ``log.csv``: one row per episode (steps, pinches, return, final CD, stop, wall time);
-  ``learning_curve.png``; ``run.json``: the budget when finished.
+  ``learning_curve.png``; ``run.json``: the budget when finished;
+* ``tb/``: TensorBoard events against SAC transitions: per episode its return, final CD and pinches
+  and SAC's losses (the mean over the episode's gradient steps), per checkpoint the simulator's share
+  of the loop's wall time.
 
 Checkpoints are taken at episode boundaries (every ``checkpoint_every`` episodes and at the end), so
 a killed run, started again with the same command, continues from its last checkpoint and replays
@@ -49,6 +52,7 @@ from pinchbot.steer.vec import PIPE_ERRORS, as_loop_env, steer_vec_env
 from pinchbot.utils.checkpoint import copy_verified, load_state, save_state, save_weights
 from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
 from pinchbot.utils.lock import hold
+from pinchbot.utils.tensorboard import tensorboard_writer
 
 # Training goals are demonstrated with seeds from here (evaluation: 10_000-23_099, demonstrator
 # re-runs +500_000): goal d mm, height index i, variant k -> STEER_SEED_BASE + 1000 * d + 10 * i + k.
@@ -332,6 +336,50 @@ def _steer(base_run: Path, out: Path, cfg: SteerConfig, progress) -> dict:
             env.close()
 
 
+class _TensorBoardLog:
+    """The run's TensorBoard events (``tb/``; x = SAC transitions): ``episode/return``,
+    ``episode/final_cd_mm``, ``episode/pinches``; ``sac/actor_loss``, ``sac/critic_loss``,
+    ``sac/ent_coef``, ``sac/ent_coef_loss`` (means over the episode's gradient steps, read from SB3's
+    logger after each one); ``loop/simulator_share`` at each checkpoint."""
+
+    SAC = ("actor_loss", "critic_loss", "ent_coef", "ent_coef_loss")
+
+    def __init__(self, out: Path, model):
+        self.writer = tensorboard_writer(out, int(model.num_timesteps))
+        self.n_updates, self.sac = model._n_updates, {}
+
+    def gradient_step(self, model) -> None:
+        if self.writer is None or model._n_updates == self.n_updates:
+            return
+        self.n_updates = model._n_updates
+        for name in self.SAC:
+            value = model.logger.name_to_value.get(f"train/{name}")
+            if value is not None:
+                self.sac.setdefault(name, []).append(float(value))
+
+    def episode(self, step: int, info: dict) -> None:
+        if self.writer is None:
+            return
+        for tag, key in (
+            ("return", "episode_return"),
+            ("final_cd_mm", "final_cd_mm"),
+            ("pinches", "pinches"),
+        ):
+            self.writer.add_scalar(f"episode/{tag}", float(info[key]), step)
+        for name, values in self.sac.items():
+            self.writer.add_scalar(f"sac/{name}", float(np.mean(values)), step)
+        self.sac = {}
+
+    def simulator_share(self, step: int, share: float) -> None:
+        if self.writer is not None:
+            self.writer.add_scalar("loop/simulator_share", share, step)
+            self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
 def _learn(env, out: Path, cfg: SteerConfig, base_sha: str, progress) -> dict:
     model = _make_sac(env, cfg)
     state_dir = out / STATE_DIR
@@ -344,6 +392,7 @@ def _learn(env, out: Path, cfg: SteerConfig, base_sha: str, progress) -> dict:
         wall0, log = meta["wall_s"], list(meta["log"])
         progress(f"steer: resuming {out} at step {model.num_timesteps} (episode {meta['next_episode']})")
     t0 = time.perf_counter()
+    tb = _TensorBoardLog(out, model)
 
     def wall() -> float:
         return wall0 + time.perf_counter() - t0
@@ -378,11 +427,13 @@ def _learn(env, out: Path, cfg: SteerConfig, base_sha: str, progress) -> dict:
         write_log(out, log)
         _write_actor(out, m, cfg, base_sha, int(m.num_timesteps))
         last["episodes"] = len(log)
+        tb.simulator_share(int(m.num_timesteps), counters["sim_s"] / max(wall(), 1e-9))
 
     from stable_baselines3.common.callbacks import BaseCallback
 
     class EpisodeLog(BaseCallback):
         def _on_step(self) -> bool:
+            tb.gradient_step(self.model)
             for info, done in zip(self.locals["infos"], self.locals["dones"]):
                 if done and "final_cd_mm" in info:
                     log.append(
@@ -398,6 +449,7 @@ def _learn(env, out: Path, cfg: SteerConfig, base_sha: str, progress) -> dict:
                             "wall_s": wall(),
                         }
                     )
+                    tb.episode(int(self.num_timesteps), info)
                     if len(log) % 10 == 0:
                         progress(
                             f"steer: step {self.num_timesteps}/{cfg.steps} episode {len(log)} "
@@ -416,6 +468,7 @@ def _learn(env, out: Path, cfg: SteerConfig, base_sha: str, progress) -> dict:
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=EpisodeLog(), reset_num_timesteps=False)
     checkpoint(model, force=True)
+    tb.close()
     counters = env.env_method("counters")[0]
     summary = {
         "steps": int(model.num_timesteps),
