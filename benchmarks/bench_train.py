@@ -1,7 +1,7 @@
 """Training throughput of the demo's recipe, each speed-up on and off side by side in one process.
 
     .venv/bin/python benchmarks/bench_train.py [--rounds 7] [--steps-per-round 4] [--loss-samples 16000]
-        [--data STORE] [--only NAME,NAME] [--threads 1,2]
+        [--data STORE] [--only 'NAME;NAME']
 
 Every setting is the policy trainer itself (``pinchbot.policy.train.PolicyTrainer``: sampling, forward,
 backward, fused AdamW, LR schedule, EMA) built from the demo's training config with a few overrides.
@@ -29,12 +29,16 @@ import torch
 
 from pinchbot.config import load_config
 from pinchbot.data.synthetic import synthetic_episode
-from pinchbot.pipeline.budgets import BUDGETS
+from pinchbot.pipeline.budgets import BUDGETS, CPU_RECIPE
 from pinchbot.pipeline.demo import DEMO_TRAIN_OVERRIDES
 from pinchbot.policy.train import PolicyTrainer, TrainConfig, _data, apply_threads
 
-# The trainer before this benchmark's speed-ups: the demo's recipe of 2026-12-21 as it trained.
+# The trainer before this benchmark's speed-ups: the demo's recipe of 2026-12-21 as it trained (on top
+# of today's demo config, so every field the new recipe changes is set back).
 TODAY = (
+    "policy.action_frame=polar",
+    "policy.ring_direction=false",
+    "sampler.n_points=512",
     "train.steps=6000",
     "train.batch_size=16",
     "train.lr=5e-4",
@@ -42,6 +46,7 @@ TODAY = (
     "train.compile=false",
     "train.threads=1",
 )
+RECIPE = CPU_RECIPE + ("train.precision=auto",)
 # name -> overrides on top of TODAY (later ones win).
 SETTINGS = {
     "today": (),
@@ -65,11 +70,14 @@ SETTINGS = {
     "batch 64, EMA every 4": ("train.batch_size=64", "train.lr=1e-3", "train.ema_every=4"),
     "batch 64, 256 points": ("train.batch_size=64", "train.lr=1e-3", "sampler.n_points=256"),
     "batch 128, bf16": ("train.batch_size=128", "train.lr=1.4e-3", "train.precision=bf16"),
+    # The recipe the cpu budget and the demo train with now (pinchbot.pipeline.budgets.CPU_RECIPE).
+    "recipe": RECIPE,
+    "recipe, 2 threads": RECIPE + ("train.threads=2",),
 }
 
 
 def demo_overrides() -> list[str]:
-    """The demo's training config today (the cpu budget's recipe + the demo's termination)."""
+    """The demo's training config (the cpu budget's recipe + the demo's termination)."""
     return list(BUDGETS["cpu"].train_overrides) + list(DEMO_TRAIN_OVERRIDES)
 
 
@@ -123,7 +131,7 @@ def main() -> None:
     ap.add_argument("--steps-per-round", type=int, default=4)
     ap.add_argument("--loss-samples", type=int, default=16000, help="0: skip the loss comparison")
     ap.add_argument("--data", default=None, help="an episode store (default: 20 synthetic episodes)")
-    ap.add_argument("--only", default=None, help="comma-separated setting names (today is always run)")
+    ap.add_argument("--only", default=None, help="';'-separated setting names (today is always run)")
     args = ap.parse_args()
     if args.data:
         from pinchbot.data.store import read_episodes
@@ -133,7 +141,7 @@ def main() -> None:
         episodes = [synthetic_episode(seed=i) for i in range(20)]
     names = list(SETTINGS)
     if args.only:
-        wanted = [n.strip() for n in args.only.split(",")]
+        wanted = [n.strip() for n in args.only.split(";")]
         unknown = [n for n in wanted if n not in SETTINGS]
         if unknown:
             raise SystemExit(f"bench_train: unknown setting(s) {unknown}; known: {list(SETTINGS)}")

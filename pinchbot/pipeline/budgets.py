@@ -65,6 +65,16 @@ CELL_RUNS = 9
 # with 18 (pinchbot.eval.stats.detectable_difference).
 CPU_CELL_RUNS = 18
 
+# The cpu budget's (and the demo's) training recipe on top of the cpu-small preset (docs/training.md).
+CPU_RECIPE = (
+    "policy.action_frame=polar-step",
+    "policy.ring_direction=true",
+    "train.steps=4000",
+    "train.batch_size=64",
+    "train.lr=1e-3",
+    "train.checkpoint_every=500",
+)
+
 BUDGETS = {
     "tiny": Budget(
         "tiny",
@@ -101,15 +111,15 @@ BUDGETS = {
         note="a pipeline check (40 training steps per policy, far from converged): its comparisons do "
         "not test the method; use --budget cpu",
     ),
-    # Every policy of Tables I-III trained like the demo's (6000 cpu-small steps; each policy's loss
-    # still falls ~5 % over its last 1000 steps as the cosine schedule ends), 18 episodes per cell.
-    # Measured with 9 episodes per cell: Tables I-III and the figures in 1 h 43 min on 2 idle cores with
-    # --jobs 2 (docs/experiments.md).
+    # Every policy of Tables I-III trained like the demo's: the fast recipe (docs/training.md): the
+    # polar-step action frame counted in the ring's direction, batch 64 at learning rate 1e-3 for 4000
+    # steps (256k samples, 2/3 of the 24000 batch-16 steps that first met the bar), bf16 autocast where
+    # the CPU has it; 18 episodes per cell.
     "cpu": Budget(
         "cpu",
         n_demos=20,
         train_preset="cpu-small",
-        train_overrides=("train.steps=6000", "train.batch_size=16", "train.checkpoint_every=500"),
+        train_overrides=CPU_RECIPE,
         pretrain_steps=300,
         pretrain_overrides=_pretrain_preset(),
         runs=CPU_CELL_RUNS,

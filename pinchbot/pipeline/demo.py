@@ -37,7 +37,7 @@ DEMO_GOALS_CM = (7.0, 8.0, 9.0, 10.0, 11.0, 12.0)
 DEMO_OBSERVATION = "cameras"
 # Stage durations [s] for the time-left estimate, measured on 2 idle cores (oracle observations;
 # with cameras the demonstrations are also observed through the rig and every episode step is).
-PLAN_S = {"demonstrations": 30, "pre-training": 25, "training": 540, "evaluation": 80, "report": 10}
+PLAN_S = {"demonstrations": 30, "pre-training": 25, "training": 630, "evaluation": 80, "report": 10}
 CAMERA_PLAN_S = {"demonstrations": 125, "evaluation": 150}
 QUICK_PLAN_S = {"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10}
 QUICK_CAMERA_PLAN_S = {"demonstrations": 40, "evaluation": 60}

@@ -23,6 +23,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pinchbot.utils import training
+from pinchbot.utils.tensorboard import TENSORBOARD  # noqa: F401  (every trainer's tb/)
 from pinchbot.utils.training import (  # noqa: F401  (the run files every trainer shares)
     CHECKPOINT,
     CONFIG,
@@ -36,7 +37,6 @@ POLICY_SPEC = "policy.yaml"
 NORMALIZER = "normalizer.json"
 MODEL = "model.safetensors"
 EMA = "ema.safetensors"
-TENSORBOARD = "tb"
 
 
 def load_checkpoint(run_dir: str | Path) -> tuple[dict, dict, dict]:

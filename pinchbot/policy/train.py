@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +39,7 @@ from pinchbot.policy.modeling import PolicyModel
 from pinchbot.utils.checkpoint import load_state_dict_checked
 from pinchbot.utils.device import resolve_device
 from pinchbot.utils.io import atomic_write_text
+from pinchbot.utils.tensorboard import tensorboard_writer
 from pinchbot.utils.training import (
     LR_SCHEDULES,
     PLATEAU_REL_TOL,
@@ -75,11 +75,12 @@ class TrainLoopConfig:
         whichever comes first.
 
     How the steps are computed (the same optimisation; docs/training.md has the measurements):
-    precision: "auto" (bf16 autocast where the device computes bf16 natively: a CUDA GPU with bf16, a
-        CPU with AVX-512 BF16 or AMX; else fp32), "bf16" or "fp32". bf16 autocasts the forward pass;
-        the weights, gradients and optimiser stay fp32.
+    precision: "auto" (bf16 autocast on a CPU that computes bf16 natively: AVX-512 BF16 or AMX; fp32
+        elsewhere, and on GPUs until ``benchmarks/gpu_check.py`` has measured bf16 there), "bf16" or
+        "fp32". bf16 autocasts the forward pass; the weights, gradients and optimiser stay fp32.
     compile: "auto" (``AUTO_COMPILE``), true or false: ``torch.compile`` of the encoder and the U-Net.
-    threads: torch's intra-op threads for the run: "auto" (``AUTO_THREADS``) or a positive integer.
+    threads: torch's intra-op threads for the run: "auto" (as the process has them: torch's default,
+        ``OMP_NUM_THREADS``, or what ``pinchbot experiment --jobs`` gives each job) or a positive integer.
     ema_every: update the EMA every this many steps (1: every step).
     """
 
@@ -200,8 +201,8 @@ class TrainConfig:
 PRECISIONS = ("auto", "bf16", "fp32")
 # The fields that say how the steps are computed, not what is learned: a resume may change them.
 HOW_FIELDS = ("train.device", "train.precision", "train.compile", "train.threads")
-AUTO_COMPILE = False  # measured on the CPU (docs/training.md): set by the benchmark's verdict
-AUTO_THREADS = None  # None: torch's default; set by the benchmark's verdict
+# torch.compile on the CPU: ~10 % faster steps for 4-6 minutes of compilation (docs/training.md): off.
+AUTO_COMPILE = False
 
 
 def cpu_has_bf16() -> bool:
@@ -217,10 +218,9 @@ def resolve_precision(precision: str, device) -> str:
     """``train.precision`` -> "bf16" or "fp32" on ``device`` ("auto": bf16 where it is native)."""
     if precision != "auto":
         return precision
-    kind = torch.device(device).type
-    if kind == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    return "bf16" if kind == "cpu" and cpu_has_bf16() else "fp32"
+    # Measured on the CPU only (docs/training.md); on a GPU it stays fp32 until benchmarks/gpu_check.py
+    # has measured bf16 there (train.precision=bf16 asks for it).
+    return "bf16" if torch.device(device).type == "cpu" and cpu_has_bf16() else "fp32"
 
 
 def resolve_compile(compile_: bool | str, device) -> bool:
@@ -229,11 +229,9 @@ def resolve_compile(compile_: bool | str, device) -> bool:
 
 
 def apply_threads(threads: int | str) -> int:
-    """Set torch's intra-op threads for ``train.threads`` ("auto": ``AUTO_THREADS`` or torch's default,
-    which an ``OMP_NUM_THREADS`` in the environment sets); -> the threads in use."""
-    if threads == "auto":
-        threads = AUTO_THREADS if "OMP_NUM_THREADS" not in os.environ else None
-    if threads is not None:
+    """Set torch's intra-op threads for ``train.threads`` ("auto": leave them as they are); -> the
+    threads in use."""
+    if threads != "auto":
         torch.set_num_threads(int(threads))
     return torch.get_num_threads()
 
@@ -578,12 +576,7 @@ class _Logger:
         kept = [r for r in rows if r and int(r.split(",")[0]) <= step]
         atomic_write_text(self.path, "\n".join(["step,loss,lr,elapsed_s", *kept]) + "\n")
         self.file = open(self.path, "a")  # noqa: SIM115 (kept open for the run, closed in close())
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.writer = SummaryWriter(str(out / rd.TENSORBOARD), purge_step=step)
-        except ImportError:  # tensorboard is a dependency, but the CSV log is enough to train
-            self.writer = None
+        self.writer = tensorboard_writer(out, step)
 
     def add(self, loss: float) -> None:
         self.losses.append(loss)
