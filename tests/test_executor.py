@@ -63,6 +63,14 @@ def test_bad_executor_settings_are_one_line_errors():
         LocalExecutor(0)
 
 
+def test_a_fresh_single_worker_runs_in_a_new_process_and_a_plain_one_in_this_one():
+    fresh = list(LocalExecutor(1, fresh=True).map(_tagged, [7], initializer=_init, initargs=("fresh",)))
+    assert fresh[0][:2] == ("fresh", 7) and fresh[0][2] != os.getpid()
+    os.environ.pop(TAG, None)
+    plain = list(LocalExecutor(1).map(_tagged, [7]))
+    assert plain == [(None, 7, os.getpid())]
+
+
 def test_ray_executor_without_ray_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # as if ray were not installed
     with pytest.raises(ImportError, match=r"pinchbot\[ray\]"):

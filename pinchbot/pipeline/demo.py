@@ -104,7 +104,7 @@ def run_demo(
     exp.pretrained_encoder(variant.encoder)
     clock.stop("pre-training")
     clock.start("training")
-    exp.policy(variant)
+    exp.policy_in_worker(variant)
     clock.stop("training")
     clock.start("evaluation")
     policy_eval = exp.evaluation(variant, projection=True)

@@ -171,6 +171,24 @@ class Experiment:
         train_policy(cfg, data, run, resume=True, progress=progress)
         return run
 
+    def policy_in_worker(self, v: Variant) -> Path:
+        """:meth:`policy` in a fresh worker process with this one's torch threads. Measured (the demo,
+        2 idle cores): the same training ran at 4.8 steps/s in the process that had just collected the
+        demonstrations and pre-trained the encoder, and at 6.2 in a new one (docs/training.md)."""
+        import torch
+
+        run, info = self._run(v)
+        if info and info.get("finished"):
+            return run
+        self.demos()
+        if v.pretrained:
+            self.pretrained_encoder(v.encoder)
+        item = (self.out, self.budget, self.shared, v, True)
+        threads = torch.get_num_threads()
+        for _ in LocalExecutor(1, fresh=True).map_unordered(_train_job, [item], _torch_threads, (threads,)):
+            pass
+        return run
+
     def _untrained(self, spec: list) -> list[Variant]:
         return [
             v for v in dict.fromkeys(v for _, v, _ in spec) if not (self._run(v)[1] or {}).get("finished")
@@ -194,7 +212,7 @@ class Experiment:
         todo.sort(key=lambda v: CPU_TRAIN_STEPS_PER_S.get(v.encoder, 0.0))
         threads = max(1, (os.cpu_count() or 1) // jobs)
         self.say(f"training {len(todo)} policies, {jobs} at a time ({threads} torch thread(s) each)")
-        items = [(self.out, self.budget, self.shared, v) for v in todo]
+        items = [(self.out, self.budget, self.shared, v, False) for v in todo]
         executor = LocalExecutor(min(jobs, len(todo)))
         for n, (i, _) in enumerate(
             executor.map_unordered(_train_job, items, initializer=_torch_threads, initargs=(threads,)), 1
@@ -461,10 +479,10 @@ def check_budget_record(out: Path, budget: Budget) -> None:
 
 
 def _train_job(job: tuple) -> Path:
-    """One policy of :meth:`Experiment.train_missing`, in a worker process (no progress bar: the
-    workers share one terminal)."""
-    out, budget, shared, variant = job
-    return Experiment(out, budget, shared=shared).policy(variant, progress=False)
+    """One policy of :meth:`Experiment.train_missing` or :meth:`Experiment.policy_in_worker`, in a
+    worker process (a progress bar only when it trains alone: the workers share one terminal)."""
+    out, budget, shared, variant, progress = job
+    return Experiment(out, budget, shared=shared).policy(variant, progress=progress)
 
 
 def format_minutes(seconds: float) -> str:

@@ -45,17 +45,19 @@ class Executor(Protocol):
 
 
 class LocalExecutor:
-    """Processes on this machine; ``workers=1`` runs the jobs in this process.
+    """Processes on this machine; ``workers=1`` runs the jobs in this process unless ``fresh``.
 
     start_method: how worker processes start ("spawn" by default: safe with torch and numba threads
-    on every platform; "fork" starts faster on Linux).
+    on every platform; "fork" starts faster on Linux). fresh: run even a single job in a new worker
+    process (a clean interpreter, e.g. for a long training after other work in this one).
     """
 
-    def __init__(self, workers: int = 1, start_method: str = "spawn"):
+    def __init__(self, workers: int = 1, start_method: str = "spawn", fresh: bool = False):
         if not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
         self.workers = workers
         self.start_method = start_method
+        self.fresh = fresh
 
     def map(self, fn, items, initializer=None, initargs=()):
         items = list(items)
@@ -69,7 +71,7 @@ class LocalExecutor:
 
     def map_unordered(self, fn, items, initializer=None, initargs=()):
         items = list(items)
-        if self.workers == 1 or len(items) <= 1:
+        if (self.workers == 1 or len(items) <= 1) and not self.fresh:
             if initializer is not None:
                 initializer(*initargs)
             for i, item in enumerate(items):
