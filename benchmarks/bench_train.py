@@ -29,8 +29,8 @@ import torch
 
 from pinchbot.config import load_config
 from pinchbot.data.synthetic import synthetic_episode
-from pinchbot.pipeline.budgets import BUDGETS, CPU_RECIPE
-from pinchbot.pipeline.demo import DEMO_TRAIN_OVERRIDES
+from pinchbot.pipeline.budgets import FAST_RECIPE
+from pinchbot.pipeline.demo import demo_budget
 from pinchbot.policy.train import PolicyTrainer, TrainConfig, _data, apply_threads
 
 # The trainer before this benchmark's speed-ups: the demo's recipe of 2026-12-21 as it trained (on top
@@ -46,7 +46,7 @@ TODAY = (
     "train.compile=false",
     "train.threads=1",
 )
-RECIPE = CPU_RECIPE + ("train.precision=auto",)
+RECIPE = FAST_RECIPE + ("train.precision=auto",)
 # name -> overrides on top of TODAY (later ones win).
 SETTINGS = {
     "today": (),
@@ -70,15 +70,15 @@ SETTINGS = {
     "batch 64, EMA every 4": ("train.batch_size=64", "train.lr=1e-3", "train.ema_every=4"),
     "batch 64, 256 points": ("train.batch_size=64", "train.lr=1e-3", "sampler.n_points=256"),
     "batch 128, bf16": ("train.batch_size=128", "train.lr=1.4e-3", "train.precision=bf16"),
-    # The recipe the cpu budget and the demo train with now (pinchbot.pipeline.budgets.CPU_RECIPE).
+    # The recipe the cpu budget and the demo train with now (pinchbot.pipeline.budgets.FAST_RECIPE).
     "recipe": RECIPE,
     "recipe, 2 threads": RECIPE + ("train.threads=2",),
 }
 
 
 def demo_overrides() -> list[str]:
-    """The demo's training config (the cpu budget's recipe + the demo's termination)."""
-    return list(BUDGETS["cpu"].train_overrides) + list(DEMO_TRAIN_OVERRIDES)
+    """The demo's training config (the fast recipe + the demo's termination)."""
+    return list(demo_budget(quick=False).train_overrides)
 
 
 def build(name: str, episodes, total_steps: int | None = None, extra=()):

@@ -8,7 +8,7 @@ from tiny_configs import TINY_POLICY
 
 from pinchbot.config import ConfigError, load_config
 from pinchbot.data.synthetic import synthetic_episode
-from pinchbot.pipeline.budgets import BUDGETS
+from pinchbot.pipeline.demo import demo_budget
 from pinchbot.policy.modeling import PolicyModel
 from pinchbot.policy.train import (
     PolicyTrainer,
@@ -46,8 +46,9 @@ def test_bf16_is_the_default_where_the_cpu_computes_it_natively_and_fp32_elsewhe
     assert resolve_compile("auto", "cpu") is False and resolve_compile(True, "cpu") is True
 
 
-def test_the_cpu_budget_trains_with_the_fast_recipe():
-    cfg = load_config(TrainConfig, BUDGETS["cpu"].train_preset, list(BUDGETS["cpu"].train_overrides))
+def test_the_demo_trains_with_the_fast_recipe():
+    budget = demo_budget(quick=False)
+    cfg = load_config(TrainConfig, budget.train_preset, list(budget.train_overrides))
     assert cfg.train.batch_size >= 64 and cfg.train.precision == "auto"
     assert cfg.policy.action_frame == "polar-step" and cfg.policy.ring_direction
 

@@ -65,8 +65,11 @@ CELL_RUNS = 9
 # with 18 (pinchbot.eval.stats.detectable_difference).
 CPU_CELL_RUNS = 18
 
-# The cpu budget's (and the demo's) training recipe on top of the cpu-small preset (docs/training.md).
-CPU_RECIPE = (
+# The demo's training recipe on top of the cpu-small preset (docs/training.md): polar-step with the
+# ring direction, batch 64 at lr 1e-3 for 4000 steps, bf16 autocast where the CPU has it. Not the cpu
+# budget's yet: its PointBERT policies train at 1.3-1.8 steps/s of batch 64, so Tables I-III would
+# exceed their 3 hours.
+FAST_RECIPE = (
     "policy.action_frame=polar-step",
     "policy.ring_direction=true",
     "train.steps=4000",
@@ -111,15 +114,14 @@ BUDGETS = {
         note="a pipeline check (40 training steps per policy, far from converged): its comparisons do "
         "not test the method; use --budget cpu",
     ),
-    # Every policy of Tables I-III trained like the demo's: the fast recipe (docs/training.md): the
-    # polar-step action frame counted in the ring's direction, batch 64 at learning rate 1e-3 for 4000
-    # steps (256k samples, 2/3 of the 24000 batch-16 steps that first met the bar), bf16 autocast where
-    # the CPU has it; 18 episodes per cell.
+    # Every policy of Tables I-III trained with the cpu-small recipe of batch 16 for 6000 steps (each
+    # policy's loss still falls ~5 % over its last 1000 steps as the cosine schedule ends; bf16 autocast
+    # where the CPU has it), 18 episodes per cell.
     "cpu": Budget(
         "cpu",
         n_demos=20,
         train_preset="cpu-small",
-        train_overrides=CPU_RECIPE,
+        train_overrides=("train.steps=6000", "train.batch_size=16", "train.checkpoint_every=500"),
         pretrain_steps=300,
         pretrain_overrides=_pretrain_preset(),
         runs=CPU_CELL_RUNS,

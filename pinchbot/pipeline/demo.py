@@ -26,7 +26,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from pinchbot.pipeline.budgets import BUDGETS, Variant
+from pinchbot.pipeline.budgets import BUDGETS, FAST_RECIPE, Variant
 from pinchbot.pipeline.demo_report import write_report
 from pinchbot.pipeline.experiments import Experiment
 from pinchbot.utils.lock import FolderLock
@@ -50,14 +50,13 @@ def demo_budget(quick: bool):
     if quick:
         tiny = BUDGETS["tiny"]
         return replace(tiny, name="demo-quick", train_overrides=tiny.train_overrides + DEMO_TRAIN_OVERRIDES)
-    # The cpu budget's recipe, 3 episodes per goal (heights 5.5, 6.5, 7.5 cm).
-    cpu = BUDGETS["cpu"]
+    # The cpu budget's sizes with the fast training recipe, 3 episodes per goal (heights 5.5, 6.5, 7.5 cm).
     return replace(
-        cpu,
+        BUDGETS["cpu"],
         name="demo",
         runs=3,
         goals_cm=DEMO_GOALS_CM,
-        train_overrides=cpu.train_overrides + DEMO_TRAIN_OVERRIDES,
+        train_overrides=FAST_RECIPE + DEMO_TRAIN_OVERRIDES,
     )
 
 

@@ -56,16 +56,14 @@ from pinchbot.utils.executor import LocalExecutor
 from pinchbot.utils.io import atomic_write_json, read_json
 from pinchbot.utils.lock import FolderLock
 
-# Planning figures, measured on 2 idle cores (docs/experiments.md, "Running them"; docs/training.md):
-# the cpu budget's training speed [steps/s of batch 64, bf16; PointBERT's scaled from its batch-16
-# ratio to PointNet, not measured at batch 64], encoder pre-training's [steps/s of batch 16], one
-# closed-loop action of an evaluation episode [s, one worker, oracle observations] and one
+# Planning figures, measured on 2 idle cores (docs/experiments.md, "Running them"): the
+# cpu-small recipe's training speed at batch 16 [steps/s; fp32: bf16 autocast makes them upper bounds],
+# one closed-loop action of an evaluation episode [s, one worker, oracle observations] and one
 # demonstration / demonstrator episode [s].
-CPU_TRAIN_STEPS_PER_S = {"pointnet": 6.4, "pointbert": 4.2}
-# ... and each policy's when two train at a time (``--jobs 2``), one torch thread each (PointNet: 289
-# samples/s on one thread, bench_train; PointBERT scaled as above).
-CPU_TRAIN_STEPS_PER_S_2JOBS = {"pointnet": 4.5, "pointbert": 1.8}
-CPU_PRETRAIN_STEPS_PER_S = {"pointnet": 11.5, "pointbert": 7.6}
+CPU_TRAIN_STEPS_PER_S = {"pointnet": 11.5, "pointbert": 7.6}
+# ... and each policy's when two train at a time (``--jobs 2``), one torch thread each (measured on
+# the cpu budget's Table III, 2 cores): PointNet hardly needs a second thread, PointBERT does.
+CPU_TRAIN_STEPS_PER_S_2JOBS = {"pointnet": 11.0, "pointbert": 4.5}
 CPU_EVAL_S_PER_ACTION = {"oracle": 0.25, "cameras": 0.45}
 DEMONSTRATION_S = 1.5
 
@@ -288,7 +286,7 @@ class Experiment:
             if not self._encoder_dir(enc)[1]:
                 item(
                     f"pre-train {enc} ({b.pretrain_steps} steps)",
-                    b.pretrain_steps / CPU_PRETRAIN_STEPS_PER_S[enc],
+                    b.pretrain_steps / CPU_TRAIN_STEPS_PER_S[enc],
                 )
         for v in self._untrained(spec):
             _, info = self._run(v)
