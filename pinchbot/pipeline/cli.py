@@ -16,9 +16,9 @@ def register(sub) -> None:
         description="Collect demonstrations in the clay simulator, pre-train an encoder, train a cpu-small "
         "goal-conditioned diffusion policy, evaluate it closed-loop on unseen 7-12 cm goals (18 episodes) "
         "with collision projection, and write a report. The policy sees the simulated five-camera "
-        "rig's fused clouds (--observation oracle: exact surface samples). About 15 minutes on 2 cores "
-        "(11 with oracle observations; --quick: 3 minutes, a smoke run of every stage). Run it again "
-        "to reuse what finished.",
+        "rig's fused clouds (--observation oracle: exact surface samples). About 20 minutes on 2 cores "
+        "(about 4 less with oracle observations; --quick: 3 minutes, a smoke run of every stage). Run it "
+        "again to reuse what finished.",
     )
     p.add_argument("--out", default="demo_out", help="output folder (default ./demo_out)")
     p.add_argument("--quick", action="store_true", help="smoke run of every stage (about 3 minutes)")

@@ -294,6 +294,11 @@ def train_policy(
         opened.accelerator,
     )
     tc = cfg.train
+    if tc.stop_at_plateau and accelerator.num_processes > 1:
+        raise ValueError(
+            "train.stop_at_plateau is decided on the main process only: train with one process, or "
+            "without the plateau stop"
+        )
     threads = apply_threads(tc.threads)
     torch.manual_seed(tc.seed)
     normalizer, sampler = _data(cfg, episodes, accelerator.device, tc.seed, out / rd.NORMALIZER)
