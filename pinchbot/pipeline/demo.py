@@ -6,8 +6,9 @@ Stages (each cached in ``--out``, so an interrupted demo resumes where it stoppe
    and, by default, observe every state through the simulated five-camera rig
    (``--observation cameras``; ``oracle``: exact surface samples instead);
 2. pre-train a small DP3 PointNet encoder on reconstruction (built-in offline corpus);
-3. train a ``cpu-small`` goal-conditioned diffusion policy (binary termination, polar action
-   frame) from it, with rotation augmentation; it stops on the plateau rule
+3. train a ``cpu-small`` goal-conditioned diffusion policy from it (binary termination, the
+   polar-step action frame counted in the ring's direction, with rotation augmentation; the fast
+   recipe ``FAST_RECIPE`` of docs/training.md, in a fresh worker process); it stops on the plateau rule
    (``policy.termination=plateau``: gamma +1 once the observed CD to the goal stopped improving;
    docs/termination.md says why the chunk's own gamma is not used);
 4. evaluate it closed-loop with collision projection on unseen goals of 7, 8, 9, 10, 11 and 12 cm
@@ -41,7 +42,7 @@ PLAN_S = {"demonstrations": 30, "pre-training": 25, "training": 630, "evaluation
 CAMERA_PLAN_S = {"demonstrations": 125, "evaluation": 150}
 QUICK_PLAN_S = {"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10}
 QUICK_CAMERA_PLAN_S = {"demonstrations": 40, "evaluation": 60}
-# The demo's one change to the cpu budget's training recipe: the plateau termination (inference only).
+# The demo's one addition to the fast training recipe: the plateau termination (inference only).
 DEMO_TRAIN_OVERRIDES = ("policy.termination=plateau",)
 
 
