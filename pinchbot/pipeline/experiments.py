@@ -169,6 +169,13 @@ class Experiment:
         train_policy(cfg, data, run, resume=True, progress=progress)
         return run
 
+    def _prepare(self, variants) -> None:
+        """What policies trained in worker processes share, built here first, once: the
+        demonstrations and the pre-trained encoders."""
+        self.demos()
+        for enc in sorted({v.encoder for v in variants if v.pretrained}):
+            self.pretrained_encoder(enc)
+
     def policy_in_worker(self, v: Variant) -> Path:
         """:meth:`policy` in a fresh worker process with this one's torch threads. Measured (the demo,
         2 idle cores): the same training ran at 4.8 steps/s in the process that had just collected the
@@ -178,9 +185,7 @@ class Experiment:
         run, info = self._run(v)
         if info and info.get("finished"):
             return run
-        self.demos()
-        if v.pretrained:
-            self.pretrained_encoder(v.encoder)
+        self._prepare([v])
         item = (self.out, self.budget, self.shared, v, True)
         threads = torch.get_num_threads()
         for _ in LocalExecutor(1, fresh=True).map_unordered(_train_job, [item], _torch_threads, (threads,)):
@@ -204,9 +209,7 @@ class Experiment:
         todo = self._untrained(spec)
         if jobs == 1 or not todo:
             return
-        self.demos()
-        for enc in sorted({v.encoder for v in todo if v.pretrained}):
-            self.pretrained_encoder(enc)
+        self._prepare(todo)
         todo.sort(key=lambda v: CPU_TRAIN_STEPS_PER_S.get(v.encoder, 0.0))
         threads = max(1, (os.cpu_count() or 1) // jobs)
         self.say(f"training {len(todo)} policies, {jobs} at a time ({threads} torch thread(s) each)")
