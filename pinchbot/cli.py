@@ -46,6 +46,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _parse(parser: argparse.ArgumentParser, argv) -> argparse.Namespace:
+    """The command line; ``KEY=VALUE`` overrides may also follow options (``--out X steps=3 --seed 1``),
+    and anything else left over is refused by the sub-command's parser (its usage, not the top-level's)."""
+    args, extra = parser.parse_known_args(argv)
+    if not extra:
+        return args
+    overrides = [a for a in extra if "=" in a and not a.startswith("-")]
+    if hasattr(args, "overrides") and len(overrides) == len(extra):
+        args.overrides = [*args.overrides, *overrides]
+        return args
+    sub = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+    command = sub.choices.get(getattr(args, "command", None) or "") if sub else None
+    bad = extra if not hasattr(args, "overrides") else [a for a in extra if a not in overrides]
+    (command or parser).error(f"unrecognized arguments: {' '.join(bad)}")
+    raise AssertionError("unreachable")  # ArgumentParser.error exits
+
+
 # OS errors that are the user's situation (a path that cannot be read or written), not bugs.
 _EXPECTED_ERRNOS = {
     errno.EACCES,
@@ -104,7 +121,7 @@ def _broken_pipe() -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = _parse(parser, argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

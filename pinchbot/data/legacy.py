@@ -219,12 +219,16 @@ def import_legacy(
 ) -> list[dict]:
     """Convert a legacy folder into an episode store at ``out``; returns one report per trajectory.
 
-    An error names the file; with ``skip_bad`` it becomes a warning and the trajectory is skipped
+    An error names the file; with ``skip_bad`` it becomes a line of ``log`` (a warning when ``log`` is
+    None) and the trajectory is skipped
     (its report has ``"skipped": reason``). At least one trajectory must import. Clouds must be in
     metres in the robot base frame (a millimetre cloud is an error saying so). ``out`` may not be
     ``src_dir`` or lie inside it, and ``overwrite`` replaces only an episode store.
     """
 
+    # A skipped trajectory is said once: as the log's line when there is a log (the command line, no raw
+    # Python warning beside it), else as a warning.
+    warn = log is None
     log = log or (lambda s: None)
     reports = []
     writer = EpisodeStoreWriter(
@@ -237,7 +241,8 @@ def import_legacy(
             except LegacyFormatError as e:
                 if not skip_bad:
                     raise
-                warnings.warn(f"skipping {folder.name}: {e}", stacklevel=2)
+                if warn:
+                    warnings.warn(f"skipping {folder.name}: {e}", stacklevel=2)
                 log(f"{folder.name}: SKIPPED ({e})")
                 reports.append({"trajectory": folder.name, "skipped": str(e)})
                 continue

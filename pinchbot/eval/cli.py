@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 from pinchbot.utils.units import cm_list_to_m, numbers
 
@@ -88,6 +89,11 @@ def register(sub) -> None:
     e.add_argument(
         "--rig", default=None, help="camera rig file for --observation cameras (default: packaged)"
     )
+    e.add_argument(
+        "--allow-other-observation",
+        action="store_true",
+        help="evaluate a policy on another observation mode than it was trained on (refused otherwise)",
+    )
     e.add_argument("--no-figures", action="store_true", help="skip the PNG figures and report.html")
     e.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="EvalConfig overrides")
     e.set_defaults(func=_eval)
@@ -152,6 +158,12 @@ def _eval(args) -> int:
     from pinchbot.utils.executor import make_executor
 
     cfg = load_config(EvalConfig, args.config, eval_overrides(args))
+    if args.policy != "demonstrator" and Path(args.policy).is_dir():
+        from pinchbot.policy.run_dir import check_observation
+
+        said = check_observation(args.policy, cfg.observation, args.allow_other_observation)
+        if said:
+            print(said, file=sys.stderr)
     executor = make_executor(args.executor, cfg.workers, args.address)
     evaluate(args.policy, args.out, cfg, cache_dir=args.goal_cache, executor=executor)
     table = eval_summary(args.out).markdown()

@@ -36,6 +36,7 @@ from pinchbot.eval.sources import DEMONSTRATOR, episode_source
 from pinchbot.eval.tables import write_eval_summary
 from pinchbot.frames import BOWL_DIAMETER_RANGE_M, CYLINDER_HEIGHT_RANGE_M, EVAL_HEIGHTS_M
 from pinchbot.metrics import compare_clouds
+from pinchbot.perception.pipeline import perception_warnings_as_lines
 from pinchbot.perception.rig import default_rig, load_rig, rig_sha256
 from pinchbot.sim.env import OBSERVATIONS, PinchPotEnv
 from pinchbot.utils.device import resolve_device
@@ -149,7 +150,8 @@ def _init_worker(source, cfg: EvalConfig, cache_dir: str, threads: int | None = 
 def _episode_job(job: tuple[GoalSpec, str]) -> dict:
     spec, out_dir = job
     w = _WORKER
-    return run_episode(w["env"], w["source"], spec, w["cfg"], out_dir, w["cache_dir"])
+    with perception_warnings_as_lines(f"{spec.name}: "):  # a camera's trouble: one line per episode
+        return run_episode(w["env"], w["source"], spec, w["cfg"], out_dir, w["cache_dir"])
 
 
 def run_episode(env, source, spec: GoalSpec, cfg: EvalConfig, out_dir, cache_dir, goal_ep=None) -> dict:

@@ -20,6 +20,8 @@ and keeps what each stage did (per-camera clouds, the ICP correction, timings, w
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -405,6 +407,27 @@ def fuse_printing_warnings(
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     return fusion
+
+
+@contextlib.contextmanager
+def perception_warnings_as_lines(prefix: str = "", stream=None):
+    """Within the block, each distinct :class:`PerceptionWarning` becomes one line ``warning: PREFIX
+    MESSAGE (N observations)`` on ``stream`` (default stderr) at its end, not a raw Python warning per
+    observation (a camera evaluation fuses hundreds). Other warnings are shown as usual."""
+    counts: dict[str, int] = {}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PerceptionWarning)
+        try:
+            yield
+        finally:
+            for w in caught:
+                if issubclass(w.category, PerceptionWarning):
+                    counts[str(w.message)] = counts.get(str(w.message), 0) + 1
+                else:
+                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    stream = stream or sys.stderr
+    for msg, n in counts.items():
+        print(f"warning: {prefix}{msg}" + (f" ({n} observations)" if n > 1 else ""), file=stream)
 
 
 def fuse(frames: list[CameraFrame], rig: Rig, n_points: int = N_POINTS, seed: int = 0) -> np.ndarray:

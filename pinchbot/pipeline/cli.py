@@ -4,6 +4,7 @@ evaluation: it joins the robot layer and the evaluation's goals and records, hen
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 EXPERIMENTS = ("table1", "table2", "table3", "fig-shapes", "fig-tsne", "scaling", "claims", "all")
@@ -149,6 +150,11 @@ def register(sub) -> None:
     r.add_argument("--margin-mm", type=float, default=None, help="projection margin in mm (default 15)")
     r.add_argument("--device", default="cpu", help="torch device for the policy (default cpu)")
     r.add_argument(
+        "--allow-other-observation",
+        action="store_true",
+        help="run a policy on another observation mode (oracle / cameras) than it was trained on",
+    )
+    r.add_argument(
         "--goal-cache", default=None, help="folder caching goal demonstrations (default OUT/goals)"
     )
     r.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="robot config overrides")
@@ -160,7 +166,12 @@ def _steer_compare(args) -> int:
 
     policies = {"base": args.policy}
     for run in args.steered:
-        policies[Path(run).name] = run
+        name = Path(run).name
+        if name in policies:
+            raise ValueError(
+                f"--steered {run}: another policy is already named {name!r} (rows take folder names)"
+            )
+        policies[name] = run
     summary = compare_steering(policies, args.out, goals_cm=tuple(args.goals), runs=args.runs)
     print((Path(args.out) / "steering.md").read_text())
     return 0 if summary["rows"] else 2
@@ -180,6 +191,10 @@ def _observation_arg(parser, default: str = "oracle") -> None:
 def _demo(args) -> int:
     from pinchbot.pipeline.demo import run_demo
 
+    if args.update_readme:  # before the demo's half hour of work, not after it
+        from pinchbot.pipeline.demo_report import check_readme
+
+        check_readme(args.update_readme)
     summary = run_demo(args.out, args.quick, args.workers, observation=args.observation)
     print(summary["table_markdown"])
     print(summary["verdict"])
@@ -260,7 +275,7 @@ def _episode_spec(args, policy):
     from pinchbot.eval.goals import goal_episode, goal_specs
     from pinchbot.eval.sources import policy_subgoal_spec
     from pinchbot.robot.build import height_m
-    from pinchbot.robot.run import EpisodeSpec
+    from pinchbot.robot.run import MIN_GOAL_POINTS, EpisodeSpec
     from pinchbot.utils.io import load_cloud
 
     sub = policy_subgoal_spec(policy)
@@ -270,6 +285,11 @@ def _episode_spec(args, policy):
         diameter = None
     if diameter is None:
         goal = load_cloud(args.goal)
+        if len(goal) < MIN_GOAL_POINTS:
+            raise ValueError(
+                f"--goal {args.goal}: a goal cloud of {len(goal)} point(s); at least {MIN_GOAL_POINTS} are "
+                "needed to describe a bowl"
+            )
         if sub:
             raise ValueError("a sub-goal policy needs a goal demonstration: give --goal as a diameter in cm")
         name = f"{Path(args.goal).stem}_seed{args.seed}"
@@ -305,8 +325,10 @@ def _run_on_robot(args) -> int:
     from pinchbot.eval import eval_dir
     from pinchbot.eval.runner import EVAL_TORCH_THREADS
     from pinchbot.eval.sources import PolicySource
+    from pinchbot.policy.run_dir import check_observation
     from pinchbot.robot.build import build_robot
     from pinchbot.robot.run import run_on_robot
+    from pinchbot.robot.sources import SimOracleSource
 
     source_of_actions = PolicySource(args.policy)  # the evaluation's loader: same policy, same name
     proj = ProjectionConfig(enabled=not args.no_projection)
@@ -315,6 +337,10 @@ def _run_on_robot(args) -> int:
         proj.__post_init__()
     cfg = RolloutConfig(gamma_threshold=args.gamma_threshold, max_actions=args.max_actions, projection=proj)
     robot, source = build_robot(args.robot, args.config, args.overrides, args.rig, args.dry_run)
+    observed = "oracle" if isinstance(source, SimOracleSource) else "cameras"
+    said = check_observation(args.policy, observed, args.allow_other_observation)
+    if said:
+        print(said, file=sys.stderr)
     # As `pinchbot eval`: one torch thread, so the actions are the evaluation's bit for bit.
     torch.set_num_threads(EVAL_TORCH_THREADS)
     policy = source_of_actions.load(args.device)

@@ -16,6 +16,7 @@ oracle demo report comparable numbers.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -182,12 +183,22 @@ def readme_paragraph(s: dict) -> str:
     )
 
 
-def update_readme(readme: Path, summary: dict) -> Path:
-    """Replace the block between ``README_START`` and ``README_END`` in ``readme`` (atomically)."""
+def check_readme(readme: Path) -> str:
+    """``readme``'s text, or a one-line error when it cannot take the demo's result (missing, not
+    writable, no ``README_START`` ... ``README_END`` block): checked before the demo runs."""
     readme = Path(readme)
     text = readme.read_text()
     if README_START not in text or README_END not in text:
         raise ValueError(f"{readme}: no demo-result block ({README_START} ... {README_END}) to replace")
+    if not os.access(readme, os.W_OK) or not os.access(readme.parent, os.W_OK):
+        raise PermissionError(f"{readme}: cannot be rewritten (no write permission)")
+    return text
+
+
+def update_readme(readme: Path, summary: dict) -> Path:
+    """Replace the block between ``README_START`` and ``README_END`` in ``readme`` (atomically)."""
+    readme = Path(readme)
+    text = check_readme(readme)
     head, rest = text.split(README_START, 1)
     _, tail = rest.split(README_END, 1)
     atomic_write_text(readme, f"{head}{README_START}\n{readme_paragraph(summary)}{README_END}{tail}")

@@ -27,7 +27,8 @@ from pinchbot.eval.sources import PolicySource
 from pinchbot.eval.stats import mean_std_n, paired_test
 from pinchbot.frames import EVAL_HEIGHTS_M
 from pinchbot.metrics import SAMPLING_FLOOR_MM
-from pinchbot.sim.demonstrator import demonstrate
+from pinchbot.policy.loading import load_policy
+from pinchbot.sim.demonstrator import EXTRAPOLATED_RANGE_M, demonstrate
 from pinchbot.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 SAMPLING_FLOOR_CD_MM = SAMPLING_FLOOR_MM["cd"]  # docs/conventions.md [metrics]
@@ -64,6 +65,7 @@ def compare_steering(
 
     The first policy is the base the others are compared with. rollout: the loop's settings (default:
     the evaluation's, 100 actions at most)."""
+    check_steering_inputs(policies, goals_cm, runs)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = EvalConfig(heights_m=tuple(heights_m), rollout=rollout or RolloutConfig())
@@ -93,6 +95,20 @@ def compare_steering(
     atomic_write_json(out / "steering.json", summary)
     atomic_write_text(out / "steering.md", summary_markdown(summary))
     return summary
+
+
+def check_steering_inputs(policies: dict, goals_cm, runs: int) -> None:
+    """One-line errors before any episode runs: goals outside 6-13 cm, runs < 1, a policy folder that is
+    missing or does not load (a damaged weight file included)."""
+    lo, hi = (100 * v for v in EXTRAPOLATED_RANGE_M)
+    for d in goals_cm:
+        if not lo <= float(d) <= hi:
+            raise ValueError(f"--goals: {d:g} cm is outside {lo:g}-{hi:g} cm")
+    if not isinstance(runs, int) or runs < 1:
+        raise ValueError(f"--runs must be >= 1, got {runs}")
+    for run in policies.values():
+        PolicySource(str(run)).identity()  # the folder and the files its key is made of
+        load_policy(run)  # policy.yaml, normaliser, verified weights
 
 
 def summarise(records: dict, names: list, goals_cm, runs: int) -> dict:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from pinchbot.robot.config import load_robot_config
 from pinchbot.robot.franka import FrankaRobot
-from pinchbot.robot.interface import RobotError
+from pinchbot.robot.interface import RefusedError, RobotError
 from pinchbot.robot.sim_backend import DryRunRobot, SimRobot
 from pinchbot.robot.sources import PerceptionSource, SimOracleSource
 from pinchbot.utils.units import cm_to_m
@@ -51,12 +51,20 @@ def height_m(args) -> float:
 
 def robot_errors(fn):
     """A robot error (reflex, lost connection) ends the command with one line and exit code 1; the
-    robot was already stopped and the journal holds every executed pinch."""
+    robot was already stopped and the journal holds every executed pinch. A motion the safety limits
+    refuse (the settings' fault, nothing moved) is exit code 2 and says to fix the settings."""
 
     @functools.wraps(fn)
     def wrapped(args) -> int:
         try:
             return fn(args)
+        except RefusedError as e:
+            print(
+                f"pinchbot {args.command}: error: {e}; nothing moved: fix the robot config "
+                "(--config, KEY=VALUE overrides)",
+                file=sys.stderr,
+            )
+            return 2
         except RobotError as e:
             print(
                 f"pinchbot {args.command}: robot error: {e}; run the same command to resume", file=sys.stderr

@@ -20,6 +20,11 @@ class RobotError(RuntimeError):
     """The robot reported an error (reflex, lost connection, failed grasp...) or a refusal."""
 
 
+class RefusedError(RobotError):
+    """The safety limits refused a motion before anything moved: the settings (robot config, overrides)
+    ask for it, so running the same command again would be refused again."""
+
+
 class Robot(ABC):
     """A pinching robot. ``config`` holds the primitive and the safety limits."""
 
@@ -66,7 +71,7 @@ class Robot(ABC):
     def pinch(self, decision: SafetyDecision, on_segment=None) -> None:
         """Execute one checked pinch (refused decisions raise before anything moves)."""
         if not decision.ok:
-            raise RobotError(f"refused: {'; '.join(decision.refused)}")
+            raise RefusedError(f"refused: {'; '.join(decision.refused)}")
         self.execute(decision.waypoints, on_segment)
 
     def move_to(self, phase: str, target: Pose) -> list[Waypoint]:
@@ -75,7 +80,7 @@ class Robot(ABC):
             plan_move(phase, target, self.config.primitive, self.state()), self.config.safety, self.state()
         )
         if refused:
-            raise RobotError(f"{phase} refused: {'; '.join(refused)}")
+            raise RefusedError(f"{phase} refused: {'; '.join(refused)}")
         self.execute(wps)
         return wps
 

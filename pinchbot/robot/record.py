@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import asdict
 from pathlib import Path
 from typing import Protocol
 
@@ -192,6 +193,8 @@ def _record_session(robot: Robot, source, out, prompter, height_m: float, seed: 
             f"{out} exists but is not a `pinchbot record` session (no {journal_root(out).name} beside it); "
             "choose another --out"
         )
+    _check_session(out, _session_settings(robot, prompter, height_m, seed))
+    recorded = 0
     try:
         while True:
             dirs = _episode_dirs(out)
@@ -206,6 +209,8 @@ def _record_session(robot: Robot, source, out, prompter, height_m: float, seed: 
                 k = int(dirs[-1].name[2:]) + 1 if dirs else 0
                 msg = f"Episode {k}: put a fresh {height_m * 100:.1f} cm cylinder on the stage, then start"
                 if prompter.ask("episode", msg, "na", k, 0) == "a":
+                    if not recorded and k:
+                        say(f"{out} already holds {k} episode(s) of these settings; nothing new recorded")
                     return Path(out) if Path(out).exists() else None
                 journal = StepJournal(journal_root(out) / f"ep{k:03d}")
                 robot.new_clay(height_m, seed + k)
@@ -232,12 +237,49 @@ def _record_session(robot: Robot, source, out, prompter, height_m: float, seed: 
                         atomic_write_json(journal.folder / "end.json", {"pinches": len(journal)})
                         path = write_store(out)
                         say(f"episode {k} ended after {len(journal)} pinches; {path} holds it")
+                        recorded += 1
                     break
                 else:
                     say(f"aborted; episode {k} stays in the journal ({len(journal)} pinches) to continue")
                     return Path(out) if Path(out).exists() else None
     finally:
         robot.stop()
+
+
+SESSION = "session.json"
+
+
+def _session_settings(robot: Robot, prompter, height_m: float, seed: int) -> dict:
+    """What a recording folder's episodes were recorded with (the scripted hand's goal included; how many
+    episodes is not: a later session may add more)."""
+    settings = {"robot": robot.name, "height_m": float(height_m), "seed": int(seed)}
+    if isinstance(prompter, ScriptedHand):
+        settings.update(hand="scripted", diameter_m=float(prompter.diameter_m))
+        settings["max_pinches"] = prompter.max_pinches
+    settings["robot_config"] = json.loads(json.dumps(asdict(robot.config)))
+    return settings
+
+
+def _check_session(out, settings: dict) -> None:
+    """Record ``settings`` beside the journal of a new session; refuse a session of other settings."""
+    path = journal_root(out) / SESSION
+    try:
+        old = json.loads(path.read_text())
+    except FileNotFoundError:
+        journal_root(out).mkdir(parents=True, exist_ok=True)
+        atomic_write_json(path, settings)
+        return
+    except ValueError:
+        raise ValueError(f"{path}: not valid JSON; move it away to record into {out} again") from None
+    if old != settings:
+        diff = [k for k in sorted(set(old) | set(settings)) if old.get(k) != settings.get(k)]
+        shown = ", ".join(
+            k if isinstance(old.get(k), dict) else f"{k}: {old.get(k)!r} -> {settings.get(k)!r}" for k in diff
+        )
+        raise ValueError(
+            f"{out} was recorded with other settings ({shown}); use another --out, or the same settings "
+            "to continue it"
+        )
 
 
 def _pinch(robot: Robot, source, journal: StepJournal, cfg) -> None:

@@ -34,6 +34,10 @@ from pinchbot.robot.journal import StepJournal
 from pinchbot.utils.io import atomic_write_json
 from pinchbot.utils.lock import hold
 
+# A goal cloud with fewer points describes no bowl (its diameter and Chamfer distance are noise); a
+# scanned or demonstrated goal has thousands.
+MIN_GOAL_POINTS = 64
+
 
 @dataclass
 class EpisodeSpec:
@@ -182,6 +186,9 @@ def _run_on_robot(
         "run_key": key,
     }
     old = journal.read_meta()
+    if old is not None and old != json.loads(json.dumps(meta)) and not journal.entries():
+        shutil.rmtree(journal.folder)  # nothing ran under the old settings (e.g. refused at the start)
+        old = None
     if old is not None and old != json.loads(json.dumps(meta)):
         what = _differences(old.get("run_key") or {}, key) if "run_key" in old else "an older journal"
         raise ValueError(

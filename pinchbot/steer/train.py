@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import importlib
 import random
 import time
 from dataclasses import asdict, dataclass, field
@@ -120,10 +121,17 @@ class SteerConfig:
 
 
 def _sb3():
+    """Stable-Baselines3, once the whole ``rl`` extra is known to be there (ONNX and ONNX Runtime decode
+    the frozen U-Net): a missing part is one sentence naming it and the install, before any work."""
     try:
         import stable_baselines3
     except ImportError as e:
         raise ImportError(f"pinchbot steer needs Stable-Baselines3: {RL_EXTRA}") from e
+    for name in ("onnx", "onnxruntime"):
+        try:
+            importlib.import_module(name)
+        except ImportError as e:
+            raise ImportError(f"pinchbot steer needs {name} (the frozen policy's decoder): {RL_EXTRA}") from e
     return stable_baselines3
 
 

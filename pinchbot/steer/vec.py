@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 
 import torch
 
 from pinchbot.policy.loading import load_policy
 from pinchbot.policy.steered import steered_from_base
 from pinchbot.steer.env import NoiseSteeringEnv
+from pinchbot.utils.executor import die_with_parent
 
 # What a call on the worker's pipe raises once the worker has gone.
 PIPE_ERRORS = (EOFError, BrokenPipeError, ConnectionResetError)
@@ -80,7 +82,7 @@ def update_while_stepping():
 def steer_vec_env(base_run, goals, cfg):
     """The loop's env (an ``UpdateWhileStepping``) for a ``SteerConfig``: in a worker process when
     ``cfg.env_worker``, else here."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     wrapper = update_while_stepping()
     fn = functools.partial(
@@ -89,7 +91,27 @@ def steer_vec_env(base_run, goals, cfg):
     if not cfg.env_worker:
         return wrapper(DummyVecEnv([fn]))
     with _worker_death_reported():
-        return wrapper(SubprocVecEnv([fn]))
+        return wrapper(worker_vec_env([fn]))
+
+
+class _DyingWithParent:
+    """An env factory that first makes its worker process die with the process that started it (a
+    SIGKILLed ``steer`` leaves no env worker simulating on; ``utils.executor.die_with_parent``)."""
+
+    def __init__(self, fn, parent_pid: int):
+        self.fn, self.parent_pid = fn, parent_pid
+
+    def __call__(self):
+        die_with_parent(self.parent_pid)
+        return self.fn()
+
+
+def worker_vec_env(env_fns):
+    """``SubprocVecEnv(env_fns)`` whose workers die with this process: started with "spawn" (SB3's
+    default "forkserver" would make the fork server, not this process, their parent)."""
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    return SubprocVecEnv([_DyingWithParent(fn, os.getpid()) for fn in env_fns], start_method="spawn")
 
 
 def as_loop_env(env):
