@@ -85,6 +85,10 @@ def test_record_again_with_other_settings_says_which_and_a_one_point_goal_is_ref
     assert main([*rec, "--diameter", "9", "--height-cm", "7"]) == 2
     line = _one_line(capsys.readouterr().err)
     assert "other settings" in line and "diameter_m: 0.1 -> 0.09" in line and "height_m" in line, line
+    rig = tmp_path / "rig.yaml"  # (case 10's board lift: refused before any image or rig is read)
+    calibrate = ["calibrate", str(tmp_path / "none.png"), "--rig", str(rig), "--camera", "fixed_1"]
+    assert main([*calibrate, "--board-lift-mm", "-500"]) == 2
+    assert "--board-lift-mm must be within 0-500 mm" in _one_line(capsys.readouterr().err)
     goal = tmp_path / "one.npy"
     np.save(goal, np.array([[0.6, 0.0, 0.03]]))
     run = [
