@@ -36,9 +36,11 @@ def test_quick_demo_runs_every_stage_and_a_rerun_reuses_what_was_finished(tmp_pa
         assert all("final_true" in r for r in recs)
         assert row["policy_cd_mm"] == np.mean([r["final_true"]["cd_mm"] for r in recs])
 
-    # Interrupted during the evaluation: the evaluations and the report are gone, the rest was finished.
-    kept = {d: _mtimes(out / d) for d in ("data", "pretrain", "runs", "goals")}
-    shutil.rmtree(out / "evals")
+    # Interrupted during the policy's evaluation: its episodes and the report are gone, the rest (the
+    # demonstrator's evaluation included) was finished.
+    kept = {d: _mtimes(out / d) for d in ("data", "pretrain", "runs", "goals", "evals/demonstrator")}
+    (policy_eval,) = [p for p in (out / "evals").iterdir() if p.name != "demonstrator"]
+    shutil.rmtree(policy_eval)
     (out / "report.md").unlink()
     second = run_demo(out, quick=True)
     for d, before in kept.items():

@@ -336,6 +336,29 @@ def test_diffusion_samples_stay_in_the_clipped_normalised_range_for_ddpm_and_ddi
         assert x.shape == (2, 16, 8) and x.abs().max() <= 1.0 + 1e-6
 
 
+@pytest.mark.parametrize("prediction_type", ["epsilon", "sample"])
+def test_the_loss_target_and_the_samplers_reading_follow_the_prediction_type(prediction_type):
+    cfg, episodes, normalizer, model = _setup(f"policy.prediction_type={prediction_type}")
+    batch = TrainingSampler(episodes, normalizer, cfg.sampler).get_batch([0, 1])
+    action, cond = batch["action"], model.condition(batch)
+    # The loss: the U-Net's output against the noise ("epsilon") or the clean chunk ("sample"),
+    # at the noise and steps the generator draws.
+    g = torch.Generator().manual_seed(3)
+    noise = torch.randn(action.shape, generator=g)
+    steps = torch.randint(0, cfg.policy.num_train_timesteps, (2,), generator=g)
+    out = model.unet(model.noise_scheduler.add_noise(action, noise, steps), steps, cond)
+    target = action if prediction_type == "sample" else noise
+    with torch.no_grad():
+        loss = model(batch, torch.Generator().manual_seed(3))
+        assert torch.allclose(loss, torch.nn.functional.mse_loss(out, target))
+        assert not torch.allclose(loss, torch.nn.functional.mse_loss(out, action + noise - target))
+    # A U-Net that outputs a fixed chunk: read as the clean sample, DDIM lands on it whatever noise it
+    # starts from; read as noise, it does not.
+    chunk = action[:1]
+    x = model.sample(cond[:1], generator=g, unet=lambda x, t, c: chunk)
+    assert torch.allclose(x, chunk, atol=1e-5) == (prediction_type == "sample")
+
+
 def test_large_observation_clouds_are_subsampled_deterministically_and_small_ones_rejected():
     cfg, episodes, normalizer, model = _setup(n_points=200)
     obs = _obs(episodes[0])

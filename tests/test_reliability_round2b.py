@@ -53,7 +53,9 @@ def test_a_policy_run_on_another_observation_mode_than_it_was_trained_on_is_refu
     from pinchbot.perception.rig import DEFAULT_RIG_PATH
     from pinchbot.policy.run_dir import check_observation, training_observation
 
-    assert training_observation(tiny_run) == "oracle"  # the store its run.json names says so
+    # Recorded at training (run.json), so the check holds after the training store has moved.
+    assert json.loads((tiny_run / "run.json").read_text())["observation"] == "oracle"
+    assert training_observation(tiny_run) == "oracle"
     ev = tmp_path / "ev"
     assert main(["eval", "--policy", str(tiny_run), "--out", str(ev), "--observation", "cameras"]) == 2
     line = _one_line(capsys.readouterr().err)

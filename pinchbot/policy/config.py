@@ -22,6 +22,7 @@ TERMINATIONS = ("chunk", "plateau")
 SAMPLE_REDUCTIONS = ("medoid", "mean")
 INFERENCE_SCHEDULERS = ("ddpm", "ddim")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
+PREDICTION_TYPES = ("epsilon", "sample")
 
 
 def _widths(least: int, most: int | None = None):
@@ -57,6 +58,7 @@ FIELD_RULES = {
     "action_frame": one_of(ACTION_FRAMES),
     "num_train_timesteps": POSITIVE_INT,
     "beta_schedule": one_of(BETA_SCHEDULES),
+    "prediction_type": one_of(PREDICTION_TYPES),
     "inference_scheduler": one_of(INFERENCE_SCHEDULERS),
     "termination": one_of(TERMINATIONS),
     "plateau_window": POSITIVE_INT,
@@ -104,6 +106,9 @@ class PolicyConfig:
         world-frame actions either way.
     num_train_timesteps: DDPM training steps (paper 100).
     beta_schedule: DDPM noise schedule (paper "squaredcos_cap_v2").
+    prediction_type: what the U-Net predicts from a noised chunk: "epsilon" (the noise; the paper's
+        and Diffusion Policy's) or "sample" (the clean chunk, as DP3 trains); the training loss is
+        the MSE to that target and the schedulers read the output accordingly.
     inference_scheduler: "ddpm" (the full chain) or "ddim" (deterministic, fewer steps).
     num_inference_steps: denoising steps at inference (<= num_train_timesteps; 100 for DDPM-100).
     termination: where an action's gamma comes from. "chunk" (the paper's): the gamma column of the
@@ -143,6 +148,7 @@ class PolicyConfig:
     action_frame: str = "world"
     num_train_timesteps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
+    prediction_type: str = "epsilon"
     inference_scheduler: str = "ddpm"
     num_inference_steps: int = 100
     termination: str = "chunk"

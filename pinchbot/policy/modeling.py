@@ -13,8 +13,9 @@ with ``sector_features`` K > 0 then each cloud's rim radius in K sectors (``sect
 
 Objectives (``PolicyConfig.objective``):
 
-* ``diffusion``: DDPM (diffusers ``DDPMScheduler``), epsilon prediction, MSE between predicted and
-  true noise at a uniformly drawn step. Sampling runs the chain of a DDPM or DDIM scheduler from
+* ``diffusion``: DDPM (diffusers ``DDPMScheduler``) at a uniformly drawn step, MSE between the
+  U-Net's output and its target: the true noise (``prediction_type`` "epsilon", the paper's) or the
+  clean chunk ("sample", DP3's). Sampling runs the chain of a DDPM or DDIM scheduler from
   Gaussian noise with clipped samples.
 * ``regression`` (ablation): the same U-Net is fed a zero sample and diffusion step 0 (a constant
   input, so its step embedding is a learned bias) and trained with MSE to the normalised chunk; one
@@ -37,13 +38,13 @@ from pinchbot.policy.config import PolicyConfig, PolicySpec
 
 
 def make_noise_scheduler(cfg: PolicyConfig):
-    """The training (DDPM) scheduler: ``num_train_timesteps`` steps, epsilon prediction, clipped samples."""
+    """The training (DDPM) scheduler: ``num_train_timesteps`` steps, ``prediction_type``, clipped samples."""
     from diffusers import DDPMScheduler
 
     return DDPMScheduler(
         num_train_timesteps=cfg.num_train_timesteps,
         beta_schedule=cfg.beta_schedule,
-        prediction_type="epsilon",
+        prediction_type=cfg.prediction_type,
         clip_sample=True,
     )
 
@@ -209,7 +210,8 @@ class PolicyModel(nn.Module):
             0, self.cfg.num_train_timesteps, (b,), generator=generator, device=action.device
         )
         noisy = self.noise_scheduler.add_noise(action, noise, steps)
-        return F.mse_loss(self.unet(noisy, steps, cond), noise)
+        target = action if self.cfg.prediction_type == "sample" else noise
+        return F.mse_loss(self.unet(noisy, steps, cond), target)
 
     def regress(self, cond: torch.Tensor) -> torch.Tensor:
         """Regression objective: condition (B, cond_dim) -> chunk (B, horizon, 8) in one pass."""
@@ -249,6 +251,6 @@ class PolicyModel(nn.Module):
             x = noise.to(device=cond.device, dtype=cond.dtype)
         net = self.unet if unet is None else unet
         for t in scheduler.timesteps:
-            eps = net(x, t.to(cond.device), cond)
-            x = scheduler.step(eps, t, x, generator=generator).prev_sample
+            out = net(x, t.to(cond.device), cond)  # the noise or the clean chunk (prediction_type)
+            x = scheduler.step(out, t, x, generator=generator).prev_sample
         return x

@@ -31,7 +31,7 @@ from diffusers.training_utils import EMAModel
 from pinchbot.config import check, save_config
 from pinchbot.data.normalizer import Normalizer
 from pinchbot.data.sampler import SamplerConfig, TrainingSampler
-from pinchbot.data.store import read_episodes
+from pinchbot.data.store import EpisodeStore, read_episodes
 from pinchbot.models.encoders import load_pretrained_encoder
 from pinchbot.policy import run_dir as rd
 from pinchbot.policy.config import PolicyConfig, PolicySpec
@@ -313,13 +313,15 @@ def train_policy(
         save_config(cfg.spec(), out / rd.POLICY_SPEC)
         atomic_write_text(out / rd.NORMALIZER, normalizer.to_json() + "\n")
     info = {
-        **{k: v for k, v in (info or {}).items() if k in ("data", "plateau_step")},
+        **{k: v for k, v in (info or {}).items() if k in ("data", "plateau_step", "observation")},
         "step": step,
         "total_steps": total,
         "finished": False,
         "data": (info or {}).get("data", opened.data_name),
         "data_fingerprint": opened.fingerprint,
         "episodes": len(episodes),
+        # How the training clouds were observed ("oracle" | "cameras"; eval and run refuse the other).
+        **({"observation": opened.observation} if opened.observation else {}),
         "samples_per_epoch": samples_per_epoch,
         "speed": {"precision": trainer.precision, "compile": trainer.compiled, "threads": threads},
     }
@@ -343,6 +345,7 @@ class _Opened:
     accelerator: Accelerator
     data_name: str
     fingerprint: str
+    observation: str | None  # the store's observation mode; None for episodes handed in memory
 
 
 def _open_run(cfg: TrainConfig, data_path, out_dir, resume: bool):
@@ -359,7 +362,8 @@ def _open_run(cfg: TrainConfig, data_path, out_dir, resume: bool):
     fingerprint = data_fingerprint(episodes)
     run.check_data(fingerprint, data_name)
     accelerator = Accelerator(cpu=resolve_device(cfg.train.device, "train.device") == "cpu")
-    return _Opened(out, run, info, episodes, accelerator, data_name, fingerprint)
+    observation = EpisodeStore(data_path).observation if isinstance(data_path, (str, Path)) else None
+    return _Opened(out, run, info, episodes, accelerator, data_name, fingerprint, observation)
 
 
 def _data(cfg: TrainConfig, episodes, device, seed: int, normalizer_file: Path | None = None):
