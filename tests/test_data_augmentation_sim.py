@@ -16,6 +16,7 @@ from pinchbot.metrics import chamfer_distance  # noqa: E402
 DENSE = 200_000  # points per dense sample; two independent samples of one bowl differ by ~0.45 mm CD
 TOLERANCE_MM = 1.5
 HEIGHT_M = 0.06
+MAX_REPLAYED = 10  # actions replayed (a ring and a half of pinches; each replay step samples 200k points)
 
 
 def demonstration_actions() -> np.ndarray:
@@ -74,7 +75,7 @@ def replay(actions: np.ndarray) -> list[np.ndarray]:
 def replays():
     actions = demonstration_actions()
     angle, n = executable_prefix(actions)
-    actions = actions[:n]
+    actions = actions[: min(n, MAX_REPLAYED)]
     original = replay(actions)
     rotated = replay(rotate_actions(actions, angle))
     return angle, original, rotated

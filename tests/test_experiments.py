@@ -90,7 +90,8 @@ def test_the_demo_evaluates_off_grid_goals_and_stops_on_the_plateau_rule_only_in
     assert {7.0, 8.0, 10.0, 12.0} <= set(b.goals_cm) and len(b.goals_cm) * b.runs >= 18
     assert set(b.goals_cm) - {8.0, 10.0, 12.0} - {7.0}  # goals between the paper's diameters
     cfg = load_config(TrainConfig, b.train_preset, list(b.train_overrides))
-    assert cfg.policy.termination == "plateau"
+    pc = cfg.policy
+    assert pc.termination == "plateau" and pc.plateau_window_working > pc.plateau_window
     # The paper's recipe (every table's budget) keeps the chunk's own gamma.
     paper = load_config(TrainConfig, BUDGETS["cpu"].train_preset, list(BUDGETS["cpu"].train_overrides))
     assert paper.policy.termination == "chunk"

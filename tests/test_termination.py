@@ -73,6 +73,26 @@ def test_plateau_termination_says_stop_once_the_state_no_longer_approaches_the_g
     )
 
 
+def test_a_policy_still_working_by_its_own_gamma_is_given_the_longer_window():
+    policy, ep = _policy("plateau")
+    policy.cfg.plateau_window_working = 4  # plateau_window 2
+    obs = {"point_cloud": ep.clouds[0], "agent_pos": HOME_ACTION, "goal": ep.clouds[-1]}
+    action = policy.predict_chunk(obs)[0]
+
+    def gammas(chunk_gamma: float, cds) -> list[float]:
+        policy.reset(seed=0)
+        action[7] = chunk_gamma
+        return [policy.terminate(action, obs, cd_mm=cd)[7] for cd in cds]
+
+    stalled = [20.0, 15.0, 15.0, 15.0, 15.0, 15.0]  # no progress after the second state
+    assert gammas(-1.0, stalled) == [-1.0] * 5 + [1.0]  # working: 4 actions of no progress
+    assert gammas(1.0, stalled) == [-1.0] * 3 + [1.0] * 3  # done by its gamma: 2 are enough
+    policy.cfg.plateau_window_working = 0  # off: the one window whatever the chunk says
+    assert gammas(-1.0, stalled) == [-1.0] * 3 + [1.0] * 3
+    with pytest.raises(ValueError, match="plateau_window_working"):
+        PolicyConfig(plateau_window_working=-1)
+
+
 def test_chunk_termination_keeps_the_gamma_the_chunk_predicted():
     policy, ep = _policy("chunk")
     obs = {"point_cloud": ep.clouds[0], "agent_pos": HOME_ACTION, "goal": ep.clouds[-1]}

@@ -8,6 +8,7 @@ from tiny_configs import TINY_POLICY
 
 from pinchbot.config import ConfigError, load_config
 from pinchbot.data.synthetic import synthetic_episode
+from pinchbot.pipeline.budgets import BUDGETS
 from pinchbot.pipeline.demo import demo_budget
 from pinchbot.policy.modeling import PolicyModel
 from pinchbot.policy.train import (
@@ -51,6 +52,10 @@ def test_the_demo_trains_with_the_fast_recipe():
     cfg = load_config(TrainConfig, budget.train_preset, list(budget.train_overrides))
     assert cfg.train.batch_size >= 64 and cfg.train.precision == "auto"
     assert cfg.policy.action_frame == "polar-step" and cfg.policy.ring_direction
+    assert cfg.policy.prediction_type == "sample"  # DP3's clean-chunk target (docs/training.md)
+    # The cpu budget's tables keep the paper's noise target.
+    paper = load_config(TrainConfig, BUDGETS["cpu"].train_preset, list(BUDGETS["cpu"].train_overrides))
+    assert paper.policy.prediction_type == "epsilon"
 
 
 def test_with_the_switches_off_a_step_is_the_old_step_bit_for_bit(episodes):

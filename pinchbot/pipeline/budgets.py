@@ -66,12 +66,13 @@ CELL_RUNS = 9
 CPU_CELL_RUNS = 18
 
 # The demo's training recipe on top of the cpu-small preset (docs/training.md): polar-step with the
-# ring direction, batch 64 at lr 1e-3 for 4000 steps, bf16 autocast where the CPU has it. Not the cpu
-# budget's yet: its PointBERT policies train at 1.3-1.8 steps/s of batch 64, so Tables I-III would
-# exceed their 3 hours.
+# ring direction, the clean-chunk objective (DP3's), batch 64 at lr 1e-3 for 4000 steps, bf16 autocast
+# where the CPU has it. Not the cpu budget's yet: its PointBERT policies train at 1.3-1.8 steps/s of
+# batch 64, so Tables I-III would exceed their 3 hours.
 FAST_RECIPE = (
     "policy.action_frame=polar-step",
     "policy.ring_direction=true",
+    "policy.prediction_type=sample",
     "train.steps=4000",
     "train.batch_size=64",
     "train.lr=1e-3",

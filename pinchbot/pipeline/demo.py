@@ -42,8 +42,10 @@ PLAN_S = {"demonstrations": 30, "pre-training": 25, "training": 630, "evaluation
 CAMERA_PLAN_S = {"demonstrations": 125, "evaluation": 150}
 QUICK_PLAN_S = {"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10}
 QUICK_CAMERA_PLAN_S = {"demonstrations": 40, "evaluation": 60}
-# The demo's one addition to the fast training recipe: the plateau termination (inference only).
-DEMO_TRAIN_OVERRIDES = ("policy.termination=plateau",)
+# The demo's additions to the fast training recipe (inference only): the plateau termination, its
+# window 12 actions instead of 8 while the policy's own gamma says it is still working (a slow ring in
+# the middle of a wide bowl is not a finished bowl; docs/training.md).
+DEMO_TRAIN_OVERRIDES = ("policy.termination=plateau", "policy.plateau_window_working=12")
 
 
 def demo_budget(quick: bool):

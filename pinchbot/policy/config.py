@@ -62,6 +62,10 @@ FIELD_RULES = {
     "inference_scheduler": one_of(INFERENCE_SCHEDULERS),
     "termination": one_of(TERMINATIONS),
     "plateau_window": POSITIVE_INT,
+    "plateau_window_working": (
+        "an integer >= 0",
+        lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+    ),
     "plateau_gain_mm": ("a number >= 0", lambda v: isinstance(v, (int, float)) and v >= 0),
     "samples": POSITIVE_INT,
     "sample_reduce": one_of(SAMPLE_REDUCTIONS),
@@ -115,9 +119,14 @@ class PolicyConfig:
         predicted chunk. "plateau": gamma +1 on the action taken from a state whose Chamfer distance to
         the goal (both observed clouds, ``pinchbot.metrics.chamfer_mm``) improved by less than
         ``plateau_gain_mm`` over the last ``plateau_window`` actions, -1 otherwise; the chunk's gamma
-        is ignored. It changes inference only (the network and its training are the paper's), so a
-        run trained either way can be evaluated either way. docs/termination.md has the measurements.
+        is ignored, unless ``plateau_window_working`` is set. It changes inference only (the network
+        and its training are the paper's), so a run trained either way can be evaluated either way.
+        docs/termination.md has the measurements.
     plateau_window: actions over which the best CD so far must improve (>= 1).
+    plateau_window_working: 0 (default: one window) or a longer window [actions] that applies while the
+        chunk's own gamma for the action says the policy is still working (< 0): a stall in the middle
+        of the bowl (a ring that widens it slowly) is given that long before the plateau stops it,
+        while a policy that says it is done stops after ``plateau_window``.
     plateau_gain_mm: the improvement [mm] below which the shape counts as no longer approaching the
         goal (>= 0).
     samples: chunks drawn per replanning (diffusion; >= 1, default 1, the paper's). With more, one
@@ -153,6 +162,7 @@ class PolicyConfig:
     num_inference_steps: int = 100
     termination: str = "chunk"
     plateau_window: int = 8
+    plateau_window_working: int = 0
     plateau_gain_mm: float = 0.5
     samples: int = 1
     sample_reduce: str = "medoid"

@@ -80,7 +80,8 @@ class PinchBotPolicy:
 
     def terminate(self, action, observation: dict, cd_mm: float | None = None) -> np.ndarray:
         """A copy of ``action`` (8,) with its gamma as ``policy.termination`` decides it for the action taken
-        from ``observation``: the chunk's own ("chunk"), or +1 / -1 by the plateau rule ("plateau"), which
+        from ``observation``: the chunk's own ("chunk"), or +1 / -1 by the plateau rule ("plateau", its
+        window the longer ``plateau_window_working`` while the chunk's gamma is < 0), which
         records the observation's CD to its goal (``cd_mm`` when the caller has it already). Called once
         per executed action, in order, by ``select_action`` and by anything else that executes chunks
         (the steering env)."""
@@ -93,7 +94,10 @@ class PinchBotPolicy:
             if cd_mm is None:
                 cd_mm = chamfer_mm(observation["point_cloud"], observation["goal"])
             self._goal_cd_mm.append(float(cd_mm))
-            stop = plateau_reached(self._goal_cd_mm, self.cfg.plateau_window, self.cfg.plateau_gain_mm)
+            window = self.cfg.plateau_window
+            if self.cfg.plateau_window_working and action[PHYSICAL_ACTION_DIM] < 0:  # "still working"
+                window = max(window, self.cfg.plateau_window_working)
+            stop = plateau_reached(self._goal_cd_mm, window, self.cfg.plateau_gain_mm)
             action[PHYSICAL_ACTION_DIM] = 1.0 if stop else -1.0
         return action
 
