@@ -38,6 +38,7 @@ from pinchbot.policy.train import PolicyTrainer, TrainConfig, _data, apply_threa
 TODAY = (
     "policy.action_frame=polar",
     "policy.ring_direction=false",
+    "policy.prediction_type=epsilon",
     "sampler.n_points=512",
     "train.steps=6000",
     "train.batch_size=16",
@@ -70,9 +71,14 @@ SETTINGS = {
     "batch 64, EMA every 4": ("train.batch_size=64", "train.lr=1e-3", "train.ema_every=4"),
     "batch 64, 256 points": ("train.batch_size=64", "train.lr=1e-3", "sampler.n_points=256"),
     "batch 128, bf16": ("train.batch_size=128", "train.lr=1.4e-3", "train.precision=bf16"),
-    # The recipe the cpu budget and the demo train with now (pinchbot.pipeline.budgets.FAST_RECIPE).
+    # The recipe the demo trains with now (pinchbot.pipeline.budgets.FAST_RECIPE).
     "recipe": RECIPE,
     "recipe, 2 threads": RECIPE + ("train.threads=2",),
+    # The tables' other encoder (cpu-small PointBERT), for the cpu budget's plan.
+    "PointBERT, today": ("policy.encoder.name=pointbert",),
+    "PointBERT, bf16": ("policy.encoder.name=pointbert", "train.precision=bf16"),
+    "PointBERT, recipe": RECIPE + ("policy.encoder.name=pointbert",),
+    "PointBERT, recipe, fp32": RECIPE + ("policy.encoder.name=pointbert", "train.precision=fp32"),
 }
 
 

@@ -1,6 +1,9 @@
 """The training speed-ups (docs/training.md): on by default where they help, and off they are the old
 step exactly; the plateau stop."""
 
+import subprocess
+import sys
+
 import pytest
 import torch
 from diffusers.training_utils import EMAModel
@@ -165,8 +168,47 @@ def test_a_run_stops_at_its_loss_plateau_and_says_so(episodes, tmp_path):
         ("train.threads=0", "train.threads"),
         ("train.ema_every=0", "train.ema_every"),
         ("train.plateau_window=-1", "train.plateau_window"),
+        ("train.malloc=jemalloc", "train.malloc"),
     ],
 )
 def test_bad_speed_settings_are_one_line_errors(override, words):
     with pytest.raises((ConfigError, ValueError), match=words):
         _cfg(override)
+
+
+# A fresh interpreter (the allocator's settings are the process's for good). Each "step" allocates
+# buffers of 1..8 MiB, as a training step its activations, and frees them: the minor page faults of 10
+# steps after the first, per step.
+_FAULTS = """
+import resource, sys, torch
+from pinchbot.utils.malloc import set_malloc
+print(set_malloc(sys.argv[1]))
+def step():
+    bufs = [torch.empty(n << 18).fill_(1.0) for n in range(1, 9)]
+    del bufs
+step()
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(10):
+    step()
+print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) // 10)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc")
+def test_keep_reuses_freed_buffers_where_the_system_allocator_faults_them_in_again():
+    def faults(mode: str) -> tuple[str, int]:
+        out = subprocess.run(
+            [sys.executable, "-c", _FAULTS, mode], check=True, capture_output=True, text=True
+        ).stdout.split()
+        return out[0], int(out[1])
+
+    (said, system), (in_effect, kept) = faults("system"), faults("keep")
+    assert said == "system" and in_effect == "keep"
+    # glibc hands the freed buffers back to the kernel (trimmed heap, mmapped chunks) and faults them
+    # in again (~1100 a step of 9216 pages); kept, they are reused (~100).
+    assert system > 4 * kept, (system, kept)
+
+
+def test_a_run_records_the_allocator_it_trained_with(episodes, tmp_path):
+    run = train_policy(_cfg("train.steps=2"), episodes, tmp_path / "run", progress=False)
+    assert read_run_info(run)["speed"]["malloc"] == ("keep" if sys.platform.startswith("linux") else "system")

@@ -39,6 +39,7 @@ from pinchbot.policy.modeling import PolicyModel
 from pinchbot.utils.checkpoint import load_state_dict_checked
 from pinchbot.utils.device import resolve_device
 from pinchbot.utils.io import atomic_write_text
+from pinchbot.utils.malloc import MALLOC_MODES, set_malloc
 from pinchbot.utils.tensorboard import tensorboard_writer
 from pinchbot.utils.training import (
     LR_SCHEDULES,
@@ -82,6 +83,9 @@ class TrainLoopConfig:
     threads: torch's intra-op threads for the run: "auto" (as the process has them: torch's default,
         ``OMP_NUM_THREADS``, or what ``pinchbot experiment --jobs`` gives each job) or a positive integer.
     ema_every: update the EMA every this many steps (1: every step).
+    malloc: "keep" (default: freed buffers stay in the process's heap for the next step, 1.2-1.7x on
+        this CPU; ``pinchbot.utils.malloc``, glibc only, elsewhere nothing to set) or "system" (the C
+        library's defaults). The run's process keeps the setting.
     """
 
     OVERRULED_BY: ClassVar[dict] = {"steps": "epochs"}  # an override of steps with epochs set: an error
@@ -107,6 +111,7 @@ class TrainLoopConfig:
     compile: bool | str = "auto"
     threads: int | str = "auto"
     ema_every: int = 1
+    malloc: str = "keep"
 
     def __post_init__(self):
         check(_pos_int(self.steps), f"train.steps must be a positive integer, got {self.steps!r}")
@@ -171,6 +176,9 @@ class TrainLoopConfig:
             f"train.threads must be 'auto' or a positive integer, got {self.threads!r}",
         )
         check(_pos_int(self.ema_every), f"train.ema_every must be a positive integer, got {self.ema_every!r}")
+        check(
+            self.malloc in MALLOC_MODES, f"train.malloc must be one of {MALLOC_MODES}, got {self.malloc!r}"
+        )
 
     def total_steps(self, samples_per_epoch: int, n_processes: int = 1) -> int:
         if self.epochs is None:
@@ -200,7 +208,7 @@ class TrainConfig:
 
 PRECISIONS = ("auto", "bf16", "fp32")
 # The fields that say how the steps are computed, not what is learned: a resume may change them.
-HOW_FIELDS = ("train.device", "train.precision", "train.compile", "train.threads")
+HOW_FIELDS = ("train.device", "train.precision", "train.compile", "train.threads", "train.malloc")
 # torch.compile on the CPU: ~10 % faster steps for 4-6 minutes of compilation (docs/training.md): off.
 AUTO_COMPILE = False
 
@@ -300,6 +308,7 @@ def train_policy(
             "without the plateau stop"
         )
     threads = apply_threads(tc.threads)
+    malloc = set_malloc(tc.malloc)
     torch.manual_seed(tc.seed)
     normalizer, sampler = _data(cfg, episodes, accelerator.device, tc.seed, out / rd.NORMALIZER)
     samples_per_epoch = len(episodes) * sampler.n_rotations
@@ -323,7 +332,12 @@ def train_policy(
         # How the training clouds were observed ("oracle" | "cameras"; eval and run refuse the other).
         **({"observation": opened.observation} if opened.observation else {}),
         "samples_per_epoch": samples_per_epoch,
-        "speed": {"precision": trainer.precision, "compile": trainer.compiled, "threads": threads},
+        "speed": {
+            "precision": trainer.precision,
+            "compile": trainer.compiled,
+            "threads": threads,
+            "malloc": malloc,
+        },
     }
     if tc.stop_at_plateau:
         info["plateau"] = {"window": tc.plateau_window, "rel_tol": tc.plateau_rel_tol}
