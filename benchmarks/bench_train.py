@@ -79,6 +79,7 @@ SETTINGS = {
     "PointBERT, bf16": ("policy.encoder.name=pointbert", "train.precision=bf16"),
     "PointBERT, recipe": RECIPE + ("policy.encoder.name=pointbert",),
     "PointBERT, recipe, fp32": RECIPE + ("policy.encoder.name=pointbert", "train.precision=fp32"),
+    "PointBERT, recipe, 2 threads": RECIPE + ("policy.encoder.name=pointbert", "train.threads=2"),
 }
 
 

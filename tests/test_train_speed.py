@@ -11,7 +11,7 @@ from tiny_configs import TINY_POLICY
 
 from pinchbot.config import ConfigError, load_config
 from pinchbot.data.synthetic import synthetic_episode
-from pinchbot.pipeline.budgets import BUDGETS
+from pinchbot.pipeline.budgets import BUDGETS, CPU_RECIPE_STEPS
 from pinchbot.pipeline.demo import demo_budget
 from pinchbot.policy.modeling import PolicyModel
 from pinchbot.policy.train import (
@@ -56,9 +56,15 @@ def test_the_demo_trains_with_the_fast_recipe():
     assert cfg.train.batch_size >= 64 and cfg.train.precision == "auto"
     assert cfg.policy.action_frame == "polar-step" and cfg.policy.ring_direction
     assert cfg.policy.prediction_type == "sample"  # DP3's clean-chunk target (docs/training.md)
-    # The cpu budget's tables keep the paper's noise target.
-    paper = load_config(TrainConfig, BUDGETS["cpu"].train_preset, list(BUDGETS["cpu"].train_overrides))
-    assert paper.policy.prediction_type == "epsilon"
+    # The cpu budget's tables train the same recipe for fewer steps (their plan's 3 hours); the paper
+    # budget keeps the paper's noise target.
+    cpu = load_config(TrainConfig, BUDGETS["cpu"].train_preset, list(BUDGETS["cpu"].train_overrides))
+    pc = cpu.policy
+    assert (pc.action_frame, pc.ring_direction, pc.prediction_type) == ("polar-step", True, "sample")
+    assert cpu.train.steps == CPU_RECIPE_STEPS < cfg.train.steps and pc.termination == "chunk"
+    assert cpu.train.batch_size == cfg.train.batch_size and cpu.train.lr == cfg.train.lr
+    paper = load_config(TrainConfig, BUDGETS["paper"].train_preset, list(BUDGETS["paper"].train_overrides))
+    assert paper.policy.prediction_type == "epsilon" and paper.policy.action_frame == "world"
 
 
 def test_with_the_switches_off_a_step_is_the_old_step_bit_for_bit(episodes):

@@ -65,19 +65,27 @@ CELL_RUNS = 9
 # with 18 (pinchbot.eval.stats.detectable_difference).
 CPU_CELL_RUNS = 18
 
-# The demo's training recipe on top of the cpu-small preset (docs/training.md): polar-step with the
-# ring direction, the clean-chunk objective (DP3's), batch 64 at lr 1e-3 for 4000 steps, bf16 autocast
-# where the CPU has it. Not the cpu budget's yet: its PointBERT policies train at 1.3-1.8 steps/s of
-# batch 64, so Tables I-III would exceed their 3 hours.
-FAST_RECIPE = (
-    "policy.action_frame=polar-step",
-    "policy.ring_direction=true",
-    "policy.prediction_type=sample",
-    "train.steps=4000",
-    "train.batch_size=64",
-    "train.lr=1e-3",
-    "train.checkpoint_every=500",
-)
+
+# The training recipe on top of the cpu-small preset (docs/training.md): polar-step with the ring
+# direction, the clean-chunk objective (DP3's), batch 64 at lr 1e-3, bf16 autocast where the CPU has
+# it; the demo trains it for 4000 steps, the cpu budget's tables for CPU_RECIPE_STEPS.
+def recipe(steps: int) -> tuple[str, ...]:
+    """The recipe's overrides for ``steps`` steps of batch 64."""
+    return (
+        "policy.action_frame=polar-step",
+        "policy.ring_direction=true",
+        "policy.prediction_type=sample",
+        f"train.steps={steps}",
+        "train.batch_size=64",
+        "train.lr=1e-3",
+        "train.checkpoint_every=500",
+    )
+
+
+FAST_RECIPE = recipe(4000)
+# Ten policies (Tables I-III) at 2 a time: PointBERT trains at ~100 samples/s of batch 64 per job, so
+# 2500 steps (160k samples, 1.7x the batch-16 budget's 96k) keep the chain inside its 3 hours.
+CPU_RECIPE_STEPS = 2500
 
 BUDGETS = {
     "tiny": Budget(
@@ -115,14 +123,13 @@ BUDGETS = {
         note="a pipeline check (40 training steps per policy, far from converged): its comparisons do "
         "not test the method; use --budget cpu",
     ),
-    # Every policy of Tables I-III trained with the cpu-small recipe of batch 16 for 6000 steps (each
-    # policy's loss still falls ~5 % over its last 1000 steps as the cosine schedule ends; bf16 autocast
-    # where the CPU has it), 18 episodes per cell.
+    # Every policy of Tables I-III trained with the recipe for CPU_RECIPE_STEPS steps (the paper's
+    # objective and frame are the `paper` budget's), 18 episodes per cell.
     "cpu": Budget(
         "cpu",
         n_demos=20,
         train_preset="cpu-small",
-        train_overrides=("train.steps=6000", "train.batch_size=16", "train.checkpoint_every=500"),
+        train_overrides=recipe(CPU_RECIPE_STEPS),
         pretrain_steps=300,
         pretrain_overrides=_pretrain_preset(),
         runs=CPU_CELL_RUNS,

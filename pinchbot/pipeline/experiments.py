@@ -56,14 +56,23 @@ from pinchbot.utils.executor import LocalExecutor
 from pinchbot.utils.io import atomic_write_json, read_json
 from pinchbot.utils.lock import FolderLock
 
-# Planning figures, measured on 2 idle cores (docs/experiments.md, "Running them"): the
-# cpu-small recipe's training speed at batch 16 [steps/s; fp32: bf16 autocast makes them upper bounds],
-# one closed-loop action of an evaluation episode [s, one worker, oracle observations] and one
-# demonstration / demonstrator episode [s].
-CPU_TRAIN_STEPS_PER_S = {"pointnet": 11.5, "pointbert": 7.6}
-# ... and each policy's when two train at a time (``--jobs 2``), one torch thread each (measured on
-# the cpu budget's Table III, 2 cores): PointNet hardly needs a second thread, PointBERT does.
-CPU_TRAIN_STEPS_PER_S_2JOBS = {"pointnet": 11.0, "pointbert": 4.5}
+# Planning figures, measured on 2 idle cores (docs/experiments.md, "Running them"; docs/training.md):
+# the cpu-small networks' training speed [samples/s] by encoder and batch size, one policy at a time
+# (torch's default 2 threads) and per policy when two train at a time (``--jobs 2``, one thread each):
+# batch 16 fp32 (the cpu budget until 2026-12-21; bf16 and ``train.malloc=keep`` make them lower
+# bounds) and batch 64 with bf16 and ``train.malloc=keep`` (the recipe). Other batch sizes take the
+# nearest. Then one closed-loop action of an evaluation episode [s, one worker] and one demonstration /
+# demonstrator episode [s].
+CPU_TRAIN_SAMPLES_PER_S = {
+    16: {"pointnet": 184.0, "pointbert": 122.0},
+    64: {"pointnet": 370.0, "pointbert": 135.0},
+}
+CPU_TRAIN_SAMPLES_PER_S_2JOBS = {
+    16: {"pointnet": 176.0, "pointbert": 72.0},
+    64: {"pointnet": 290.0, "pointbert": 80.0},
+}
+# Pre-training steps/s (its own batch: ``pretrain_overrides``), measured with the fp32 trainer.
+CPU_PRETRAIN_STEPS_PER_S = {"pointnet": 11.5, "pointbert": 7.6}
 CPU_EVAL_S_PER_ACTION = {"oracle": 0.25, "cameras": 0.45}
 DEMONSTRATION_S = 1.5
 
@@ -210,7 +219,7 @@ class Experiment:
         if jobs == 1 or not todo:
             return
         self._prepare(todo)
-        todo.sort(key=lambda v: CPU_TRAIN_STEPS_PER_S.get(v.encoder, 0.0))
+        todo.sort(key=lambda v: CPU_PRETRAIN_STEPS_PER_S.get(v.encoder, 0.0))
         threads = max(1, (os.cpu_count() or 1) // jobs)
         self.say(f"training {len(todo)} policies, {jobs} at a time ({threads} torch thread(s) each)")
         items = [(self.out, self.budget, self.shared, v, False) for v in todo]
@@ -274,7 +283,7 @@ class Experiment:
         workers = self.workers or b.workers
         spec = [row for part, _ in parts for row in part]
         parallel = min(jobs, 2)
-        train_rate = CPU_TRAIN_STEPS_PER_S if parallel == 1 else CPU_TRAIN_STEPS_PER_S_2JOBS
+        rates = CPU_TRAIN_SAMPLES_PER_S if parallel == 1 else CPU_TRAIN_SAMPLES_PER_S_2JOBS
         lines, total = [], 0.0
 
         def item(text: str, seconds: float, share: float = 1.0) -> None:
@@ -289,7 +298,7 @@ class Experiment:
             if not self._encoder_dir(enc)[1]:
                 item(
                     f"pre-train {enc} ({b.pretrain_steps} steps)",
-                    b.pretrain_steps / CPU_TRAIN_STEPS_PER_S[enc],
+                    b.pretrain_steps / CPU_PRETRAIN_STEPS_PER_S[enc],
                 )
         for v in self._untrained(spec):
             _, info = self._run(v)
@@ -298,7 +307,8 @@ class Experiment:
                 lines.append(f"train {v.name}: train.epochs={tc.epochs}")
                 continue
             left = tc.steps - int(info.get("step", 0) if info else 0)
-            item(f"train {v.name}: {left} steps", left / train_rate[v.encoder], share=1 / parallel)
+            rate = rates[min(rates, key=lambda batch: abs(batch - tc.batch_size))][v.encoder]
+            item(f"train {v.name}: {left} steps", left * tc.batch_size / rate, share=1 / parallel)
         # Evaluation folder -> (action cap, {episode name: goal spec}); the demonstrator's last.
         wanted: dict = {}
         demonstrator: dict = {}

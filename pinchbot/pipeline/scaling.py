@@ -1,7 +1,7 @@
-"""Data scaling: the demo's recipe trained on N demonstrations, evaluated on fixed goals, vs N.
+"""Data scaling: a budget's recipe trained on N demonstrations, evaluated on fixed goals, vs N.
 
 ``pinchbot experiment scaling --out DIR --demos 10,20,50`` builds, for every N, the demo's pipeline
-(``pinchbot.pipeline.demo``: a budget's recipe, default ``cpu`` = the demo's, the DP3 PointNet
+(``pinchbot.pipeline.demo``: a budget's recipe, default ``cpu``: the demo's for fewer steps, the DP3 PointNet
 goal-conditioned diffusion policy pre-trained on reconstruction) in ``DIR/n<N>/`` with N
 demonstrations (the experiments' collection: diameters evenly over 7-12 cm, heights drawn with seed
 0, demonstrator seeds 0..N-1), sharing the pre-trained encoder and the goal cache of ``DIR``. Every
@@ -10,11 +10,11 @@ from 5.5/6.5/7.5 cm cylinders. ``DIR/tables/scaling.md|csv`` and ``DIR/figures/s
 CD, diameter error, self-stop rate and # actions against N, each as the mean and the standard
 deviation over the episodes (for the self-stop rate, of the 0/1 stops).
 
-A ``pinchbot demo --observation oracle`` folder is the N = 20 case of the ``cpu`` budget (same
-collection, recipe and encoder; the default demo sees the cameras and is not): copy its ``data``,
-``runs`` and ``observation.txt`` into ``DIR/n0020`` (``pretrain`` and ``goals`` into ``DIR``) to reuse
-its policy; a camera folder is then refused (one observation mode per folder). Each step is cached
-and resumable like the other experiments.
+A ``pinchbot demo --observation oracle`` folder has the N = 20 case's collection and encoder (its
+``data``, ``pretrain`` and ``goals`` may be copied into ``DIR/n0020`` and ``DIR``); its policy is
+trained for 4000 steps where the ``cpu`` budget trains 2500 (``CPU_RECIPE_STEPS``): it is not the
+N = 20 policy (do not copy its ``runs``). Each step is cached and resumable like
+the other experiments.
 """
 
 from __future__ import annotations
