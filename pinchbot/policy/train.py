@@ -176,9 +176,7 @@ class TrainLoopConfig:
             f"train.threads must be 'auto' or a positive integer, got {self.threads!r}",
         )
         check(_pos_int(self.ema_every), f"train.ema_every must be a positive integer, got {self.ema_every!r}")
-        check(
-            self.malloc in MALLOC_MODES, f"train.malloc must be one of {MALLOC_MODES}, got {self.malloc!r}"
-        )
+        check(self.malloc in MALLOC_MODES, f"train.malloc must be one of {MALLOC_MODES}, got {self.malloc!r}")
 
     def total_steps(self, samples_per_epoch: int, n_processes: int = 1) -> int:
         if self.epochs is None:
