@@ -38,7 +38,8 @@ def test_quick_demo_runs_every_stage_and_a_rerun_reuses_what_was_finished(tmp_pa
 
     # Interrupted during the policy's evaluation: its episodes and the report are gone, the rest (the
     # demonstrator's evaluation included) was finished.
-    kept = {d: _mtimes(out / d) for d in ("data", "pretrain", "runs", "goals", "evals/demonstrator")}
+    # (The demonstrator's summary.md/csv are rewritten from its kept episode files.)
+    kept = {d: _mtimes(out / d) for d in ("data", "pretrain", "runs", "goals", "evals/demonstrator/episodes")}
     (policy_eval,) = [p for p in (out / "evals").iterdir() if p.name != "demonstrator"]
     shutil.rmtree(policy_eval)
     (out / "report.md").unlink()

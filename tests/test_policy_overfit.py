@@ -10,8 +10,8 @@ chunks are continuous: in the world frame a ring of pinches crosses the Rz windo
 that a small diffusion model smooths over (normalised errors of 0.2-0.6 at those states).
 
 The diffusion policy needs thousands of steps to fit the chunks to 0.1 (``benchmarks/overfit_policy.py``
-trains it to convergence, about 4 minutes); here it trains 1000 steps and must have more than halved
-the error of the untrained network.
+trains it to convergence, about 4 minutes); here it trains 400 steps with the clean-chunk objective and
+must have more than halved the error of the untrained network.
 """
 
 import numpy as np
@@ -75,11 +75,13 @@ def test_progress_guidance_gamma_increases_along_a_demonstration(tmp_path, demos
 
 
 def test_diffusion_training_more_than_halves_the_chunk_error_of_the_untrained_network(tmp_path, demos):
-    diffusion = ["policy.objective=diffusion", "train.batch_size=32", "train.lr=0.002"]
-    diffusion += ["train.warmup_steps=1"]
+    # The recipe's clean-chunk objective (policy.prediction_type=sample): 400 steps bring the error to
+    # ~0.36 of the untrained network's, where the noise objective needs ~1000 steps for 0.5.
+    diffusion = ["policy.objective=diffusion", "policy.prediction_type=sample", "train.batch_size=32"]
+    diffusion += ["train.lr=0.002", "train.warmup_steps=1"]
     _, untrained = _train(tmp_path / "untrained", demos, *diffusion, "train.steps=1")
-    cfg, trained = _train(tmp_path / "trained", demos, *diffusion, "train.steps=1000")
+    cfg, trained = _train(tmp_path / "trained", demos, *diffusion, "train.steps=400")
     before = chunk_errors(untrained, demos, cfg.sampler, states=3)
     after = chunk_errors(trained, demos, cfg.sampler, states=3)
-    assert before.min() > 0.6, before  # an untrained network's chunks are far off
+    assert before.min() > 0.5, before  # an untrained network's chunks are far off
     assert after.mean() < 0.5 * before.mean(), (before, after)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import sigkill_and_survivors
 
 from pinchbot.cli import main
 from pinchbot.data.chunks import DamagedStoreError
@@ -397,34 +398,20 @@ def test_an_experiment_folder_refuses_another_budget(tmp_path):
 
 # -- case 11: children die with their parent ------------------------------------------------------
 def test_a_sigkilled_parent_leaves_no_worker_and_no_resource_tracker(tmp_path):
-    import signal
-
     psutil = pytest.importorskip("psutil")
     script = "import time\nfrom pinchbot.utils.executor import LocalExecutor\n"
     script += "list(LocalExecutor(2).map(time.sleep, [60, 60]))\n"
     proc = subprocess.Popen([sys.executable, "-c", script], env=ENV)
+    children = []
     try:
         deadline = time.time() + 60
-        children = []
         while time.time() < deadline and len(children) < 3:  # the resource tracker and two workers
             children = psutil.Process(proc.pid).children(recursive=True)
             time.sleep(0.1)
         assert len(children) >= 3, children
         time.sleep(1.0)  # the workers past their start-up (where the parent-death signal is set)
     finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-
-    def alive(p):
-        try:
-            return p.status() != psutil.STATUS_ZOMBIE
-        except psutil.NoSuchProcess:
-            return False
-
-    deadline = time.time() + 15
-    while time.time() < deadline and any(alive(p) for p in children):
-        time.sleep(0.1)
-    assert not [p.pid for p in children if alive(p)]
+        assert not sigkill_and_survivors(proc, children, wait_s=15)
 
 
 # -- cases 10, 12-16: one line each ---------------------------------------------------------------

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import textwrap
@@ -16,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import sigkill_and_survivors
 
 from pinchbot.cli import main
 from pinchbot.data.store_writer import write_episodes
@@ -125,6 +125,7 @@ def test_a_sigkilled_steer_process_leaves_no_env_worker(tmp_path):
     )
     env = {**ENV, "PYTHONPATH": f"{REPO}{os.pathsep}{tmp_path}"}
     proc = subprocess.Popen([sys.executable, "-c", script], env=env)
+    children = []
     try:
         deadline = time.time() + 90
         while not marker.exists() and proc.poll() is None and time.time() < deadline:
@@ -133,19 +134,7 @@ def test_a_sigkilled_steer_process_leaves_no_env_worker(tmp_path):
         children = psutil.Process(proc.pid).children(recursive=True)
         assert children
     finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-
-    def alive(p):
-        try:
-            return p.status() != psutil.STATUS_ZOMBIE
-        except psutil.NoSuchProcess:
-            return False
-
-    deadline = time.time() + 5
-    while time.time() < deadline and any(alive(p) for p in children):
-        time.sleep(0.1)
-    assert not [p.pid for p in children if alive(p)]
+        assert not sigkill_and_survivors(proc, children, wait_s=5)
 
 
 # -- case 14: a missing extra through the real entry point -------------------------------------------------

@@ -62,6 +62,7 @@ def test_the_demo_trains_with_the_fast_recipe():
     pc = cpu.policy
     assert (pc.action_frame, pc.ring_direction, pc.prediction_type) == ("polar-step", True, "sample")
     assert cpu.train.steps == CPU_RECIPE_STEPS < cfg.train.steps and pc.termination == "chunk"
+    assert cpu.train.stop_at_plateau and not cfg.train.stop_at_plateau  # the tables stop at the plateau
     assert cpu.train.batch_size == cfg.train.batch_size and cpu.train.lr == cfg.train.lr
     paper = load_config(TrainConfig, BUDGETS["paper"].train_preset, list(BUDGETS["paper"].train_overrides))
     assert paper.policy.prediction_type == "epsilon" and paper.policy.action_frame == "world"

@@ -123,13 +123,14 @@ BUDGETS = {
         note="a pipeline check (40 training steps per policy, far from converged): its comparisons do "
         "not test the method; use --budget cpu",
     ),
-    # Every policy of Tables I-III trained with the recipe for CPU_RECIPE_STEPS steps (the paper's
-    # objective and frame are the `paper` budget's), 18 episodes per cell.
+    # Every policy of Tables I-III trained with the recipe until its loss plateau (train.stop_at_plateau:
+    # the last 1000 steps' mean within 2 % of the 1000 before) or CPU_RECIPE_STEPS, whichever comes first
+    # (the paper's objective and frame are the `paper` budget's), 18 episodes per cell.
     "cpu": Budget(
         "cpu",
         n_demos=20,
         train_preset="cpu-small",
-        train_overrides=recipe(CPU_RECIPE_STEPS),
+        train_overrides=recipe(CPU_RECIPE_STEPS) + ("train.stop_at_plateau=true",),
         pretrain_steps=300,
         pretrain_overrides=_pretrain_preset(),
         runs=CPU_CELL_RUNS,
