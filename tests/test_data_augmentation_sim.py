@@ -93,9 +93,13 @@ def test_rotating_actions_with_clouds_is_consistent_where_the_reference_augmenta
     """Rotated actions reproduce the rotated states far better than the reference's augmentation
     (clouds rotated, actions not) or a rotation in the wrong sense."""
     angle, original, rotated = replays
+
+    def cd_mm(a, b):  # on every 4th point: the margins below are wide, the sampling floor ~0.9 mm
+        return chamfer_distance(a[::4], b[::4]) * 1000
+
     for k in (0, len(original) // 2, len(original) - 1):
-        ours = chamfer_distance(rotate_cloud_np(original[k], angle), rotated[k]) * 1000
-        reference = chamfer_distance(rotate_cloud_np(original[k], angle), original[k]) * 1000
-        wrong_sense = chamfer_distance(rotate_cloud_np(original[k], -angle), rotated[k]) * 1000
+        ours = cd_mm(rotate_cloud_np(original[k], angle), rotated[k])
+        reference = cd_mm(rotate_cloud_np(original[k], angle), original[k])
+        wrong_sense = cd_mm(rotate_cloud_np(original[k], -angle), rotated[k])
         assert ours < 4.0, f"step {k}: rotated replay CD {ours:.2f} mm"
         assert reference > 1.5 * ours and wrong_sense > 1.5 * ours, (k, ours, reference, wrong_sense)

@@ -41,7 +41,7 @@ DEMO_OBSERVATION = "cameras"
 PLAN_S = {"demonstrations": 30, "pre-training": 25, "training": 630, "evaluation": 80, "report": 10}
 CAMERA_PLAN_S = {"demonstrations": 125, "evaluation": 150}
 QUICK_PLAN_S = {"demonstrations": 15, "pre-training": 20, "training": 40, "evaluation": 45, "report": 10}
-QUICK_CAMERA_PLAN_S = {"demonstrations": 40, "evaluation": 60}
+QUICK_CAMERA_PLAN_S = {"demonstrations": 25, "evaluation": 60}
 # The demo's additions to the fast training recipe (inference only): the plateau termination, its
 # window 12 actions instead of 8 while the policy's own gamma says it is still working (a slow ring in
 # the middle of a wide bowl is not a finished bowl; docs/training.md).
@@ -49,10 +49,13 @@ DEMO_TRAIN_OVERRIDES = ("policy.termination=plateau", "policy.plateau_window_wor
 
 
 def demo_budget(quick: bool):
-    """The demo's sizes; ``--quick`` is the experiments' ``tiny`` smoke budget."""
+    """The demo's sizes; ``--quick`` is the experiments' ``tiny`` smoke budget on 2 demonstrations (each
+    is also observed through the five cameras, the smoke run's longest stage)."""
     if quick:
         tiny = BUDGETS["tiny"]
-        return replace(tiny, name="demo-quick", train_overrides=tiny.train_overrides + DEMO_TRAIN_OVERRIDES)
+        return replace(
+            tiny, name="demo-quick", n_demos=2, train_overrides=tiny.train_overrides + DEMO_TRAIN_OVERRIDES
+        )
     # The cpu budget's sizes with the fast training recipe, 3 episodes per goal (heights 5.5, 6.5, 7.5 cm).
     return replace(
         BUDGETS["cpu"],
