@@ -201,16 +201,9 @@ def test_the_lock_is_reentrant_within_a_process_and_released_when_the_holder_die
 # -- a tiny trained policy, for the cases about what a run loads and resumes ----------------------
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    from tiny_configs import CLOSED_LOOP_POLICY
+    from tiny_configs import tiny_oracle_run
 
-    from pinchbot.config import load_config
-    from pinchbot.policy.train import TrainConfig, train_policy
-
-    root = tmp_path_factory.mktemp("policy")
-    store = root / "demos.zarr"
-    write_episodes(store, [synthetic_episode(6, 512, seed=s, diameter_m=d) for s, d in [(0, 0.08), (1, 0.1)]])
-    cfg = load_config(TrainConfig, None, CLOSED_LOOP_POLICY)
-    return train_policy(cfg, str(store), root / "run", progress=False)
+    return tiny_oracle_run(tmp_path_factory.mktemp("policy"))
 
 
 def _copy_run(run: Path, dst: Path) -> Path:

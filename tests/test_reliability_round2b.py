@@ -18,7 +18,6 @@ import pytest
 from processes import sigkill_and_survivors
 
 from pinchbot.cli import main
-from pinchbot.data.store_writer import write_episodes
 from pinchbot.data.synthetic import synthetic_episode
 
 REPO = Path(__file__).resolve().parents[1]
@@ -28,16 +27,9 @@ ENV = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     """A 4-step PointNet policy trained on an oracle store (run.json names it)."""
-    from tiny_configs import CLOSED_LOOP_POLICY
+    from tiny_configs import tiny_oracle_run
 
-    from pinchbot.config import load_config
-    from pinchbot.policy.train import TrainConfig, train_policy
-
-    root = tmp_path_factory.mktemp("policy")
-    store = root / "demos.zarr"
-    write_episodes(store, [synthetic_episode(6, 512, seed=s, diameter_m=d) for s, d in [(0, 0.08), (1, 0.1)]])
-    cfg = load_config(TrainConfig, None, CLOSED_LOOP_POLICY)
-    return train_policy(cfg, str(store), root / "run", progress=False)
+    return tiny_oracle_run(tmp_path_factory.mktemp("policy"))
 
 
 def _one_line(err: str) -> str:

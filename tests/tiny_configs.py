@@ -60,3 +60,17 @@ def overfit_demonstrations():
         demonstrate(height_m=h, diameter_m=d, seed=s, n_points=OVERFIT_POINTS, config=quiet)
         for s, h, d in [(0, 0.05, 0.08), (1, 0.07, 0.11)]
     ]
+
+
+def tiny_oracle_run(root):
+    """A few-step PointNet policy (``CLOSED_LOOP_POLICY``) trained in ``root / "run"`` on a two-episode
+    synthetic oracle store ``root / "demos.zarr"`` (its run.json names the store)."""
+    from pinchbot.config import load_config
+    from pinchbot.data.store_writer import write_episodes
+    from pinchbot.data.synthetic import synthetic_episode
+    from pinchbot.policy.train import TrainConfig, train_policy
+
+    store = root / "demos.zarr"
+    write_episodes(store, [synthetic_episode(6, 512, seed=s, diameter_m=d) for s, d in [(0, 0.08), (1, 0.1)]])
+    cfg = load_config(TrainConfig, None, CLOSED_LOOP_POLICY)
+    return train_policy(cfg, str(store), root / "run", progress=False)
