@@ -71,6 +71,15 @@ CPU_TRAIN_SAMPLES_PER_S_2JOBS = {
     16: {"pointnet": 176.0, "pointbert": 72.0},
     64: {"pointnet": 290.0, "pointbert": 80.0},
 }
+
+
+def train_samples_per_s(encoder: str, batch_size: int, jobs: int = 1) -> float:
+    """The planning figure for a policy of ``encoder`` at ``batch_size`` (the nearest measured batch)
+    when ``jobs`` train at a time (more than 2 count as 2: the figures are for 2 cores)."""
+    rates = CPU_TRAIN_SAMPLES_PER_S if jobs == 1 else CPU_TRAIN_SAMPLES_PER_S_2JOBS
+    return rates[min(rates, key=lambda batch: abs(batch - batch_size))][encoder]
+
+
 # Pre-training steps/s (its own batch: ``pretrain_overrides``), measured with the fp32 trainer.
 CPU_PRETRAIN_STEPS_PER_S = {"pointnet": 11.5, "pointbert": 7.6}
 CPU_EVAL_S_PER_ACTION = {"oracle": 0.25, "cameras": 0.45}
@@ -186,9 +195,11 @@ class Experiment:
             self.pretrained_encoder(enc)
 
     def policy_in_worker(self, v: Variant) -> Path:
-        """:meth:`policy` in a fresh worker process with this one's torch threads. Measured (the demo,
-        2 idle cores): the same training ran at 4.8 steps/s in the process that had just collected the
-        demonstrations and pre-trained the encoder, and at 6.2 in a new one (docs/training.md)."""
+        """:meth:`policy` in a fresh worker process with this one's torch threads (the demo's). The
+        slower training measured in the process that had collected and pre-trained (4.8 against 6.2
+        steps/s) was the allocator's, not the process's: a fresh worker still trained at 4.2 steps/s
+        until ``train.malloc=keep`` (docs/training.md); the worker keeps the training's allocator
+        settings out of the demo's own process."""
         import torch
 
         run, info = self._run(v)
@@ -219,7 +230,7 @@ class Experiment:
         if jobs == 1 or not todo:
             return
         self._prepare(todo)
-        todo.sort(key=lambda v: CPU_PRETRAIN_STEPS_PER_S.get(v.encoder, 0.0))
+        todo.sort(key=lambda v: train_samples_per_s(v.encoder, self.train_config(v).train.batch_size, jobs))
         threads = max(1, (os.cpu_count() or 1) // jobs)
         self.say(f"training {len(todo)} policies, {jobs} at a time ({threads} torch thread(s) each)")
         items = [(self.out, self.budget, self.shared, v, False) for v in todo]
@@ -283,7 +294,6 @@ class Experiment:
         workers = self.workers or b.workers
         spec = [row for part, _ in parts for row in part]
         parallel = min(jobs, 2)
-        rates = CPU_TRAIN_SAMPLES_PER_S if parallel == 1 else CPU_TRAIN_SAMPLES_PER_S_2JOBS
         lines, total = [], 0.0
 
         def item(text: str, seconds: float, share: float = 1.0) -> None:
@@ -307,7 +317,7 @@ class Experiment:
                 lines.append(f"train {v.name}: train.epochs={tc.epochs}")
                 continue
             left = tc.steps - int(info.get("step", 0) if info else 0)
-            rate = rates[min(rates, key=lambda batch: abs(batch - tc.batch_size))][v.encoder]
+            rate = train_samples_per_s(v.encoder, tc.batch_size, parallel)
             item(f"train {v.name}: {left} steps", left * tc.batch_size / rate, share=1 / parallel)
         # Evaluation folder -> (action cap, {episode name: goal spec}); the demonstrator's last.
         wanted: dict = {}

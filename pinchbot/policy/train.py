@@ -31,7 +31,7 @@ from diffusers.training_utils import EMAModel
 from pinchbot.config import check, save_config
 from pinchbot.data.normalizer import Normalizer
 from pinchbot.data.sampler import SamplerConfig, TrainingSampler
-from pinchbot.data.store import EpisodeStore, read_episodes
+from pinchbot.data.store import EpisodeStore
 from pinchbot.models.encoders import load_pretrained_encoder
 from pinchbot.policy import run_dir as rd
 from pinchbot.policy.config import PolicyConfig, PolicySpec
@@ -252,10 +252,12 @@ def _pos_int(value) -> bool:
 
 
 def _episodes(data):
+    """-> (episodes, a name for them, the store's observation mode or None for episodes in memory)."""
     if isinstance(data, (str, Path)):
-        return read_episodes(data), str(data)
+        store = EpisodeStore(data)
+        return store.episodes(), str(data), store.observation
     episodes = list(data)
-    return episodes, f"<{len(episodes)} episodes in memory>"
+    return episodes, f"<{len(episodes)} episodes in memory>", None
 
 
 def data_fingerprint(episodes) -> str:
@@ -368,13 +370,12 @@ def _open_run(cfg: TrainConfig, data_path, out_dir, resume: bool):
     info = run.info()
     if run.exists and info and info.get("finished"):
         return None
-    episodes, data_name = _episodes(data_path)
+    episodes, data_name, observation = _episodes(data_path)
     if not episodes:
         raise ValueError(f"{data_name}: no episodes to train on")
     fingerprint = data_fingerprint(episodes)
     run.check_data(fingerprint, data_name)
     accelerator = Accelerator(cpu=resolve_device(cfg.train.device, "train.device") == "cpu")
-    observation = EpisodeStore(data_path).observation if isinstance(data_path, (str, Path)) else None
     return _Opened(out, run, info, episodes, accelerator, data_name, fingerprint, observation)
 
 
