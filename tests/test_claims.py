@@ -145,3 +145,60 @@ def test_the_claims_of_a_folder_without_evaluations_are_refused_in_one_line(tmp_
     assert main(["experiment", "claims", "--out", str(tmp_path / "empty")]) == 2
     assert "holds no evaluations" in capsys.readouterr().err
     assert not (tmp_path / "empty").exists()
+
+
+def test_the_readme_block_summarises_each_finding_and_is_refused_where_it_cannot_be_written(
+    experiment, tmp_path, capsys
+):
+    from pinchbot.pipeline.experiments import CLAIMS_README_END, CLAIMS_README_START
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{CLAIMS_README_START}\nold claims\n{CLAIMS_README_END}\nrest\n")
+    atomic_write_json(
+        experiment / "experiments.json",
+        {"all": {"outputs": [], "runs": [{"at": "x", "budget": "cpu", "wall_time_s": 9000.0}]}},
+    )
+    args = ["experiment", "claims", "--out", str(experiment), "--update-readme", str(readme)]
+    assert main(args) == 0
+    text = readme.read_text()
+    assert text.startswith("intro\n") and text.endswith(f"{CLAIMS_README_END}\nrest\n")
+    assert "old claims" not in text and "budget cpu; the whole chain (`experiment all`) took 2.50 h" in text
+    summary = text.split(CLAIMS_README_START)[1]
+    data = json.loads((experiment / "tables" / "claims.json").read_text())
+    # One row per finding, its verdict counts summing to its comparisons, and the same in the full table.
+    findings = {c["finding"] for c in data["claims"]}
+    rows = [line for line in summary.splitlines() if line.startswith("| ") and "Finding" not in line]
+    assert len(rows) == len(findings) == 8
+    for line in rows:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        n = int(cells[2].split()[0])
+        same = [c for c in data["claims"] if c["finding"] == cells[0]]
+        assert n == len(same) == sum(int(x) for x in cells[6:9])
+        assert [int(x) for x in cells[6:9]] == [sum(c["verdict"] == v for c in same) for v in data["counts"]]
+    reg = next(line for line in rows if line.startswith("| diffusion vs regression |"))
+    # PointBERT's regression is 8.4 mm worse here (the fixture), PointNet's has no evaluations.
+    assert "| 2 (Table III) | -13.5 to -11.8 | -8.4 | 0.3 | 1 | 0 | 1 |" in reg
+    # Table III's findings first (sorted stably), Table II's extra pinches last.
+    assert [line.split("|")[1].strip() for line in rows][:3] == [
+        "pre-training",
+        "collision projection",
+        "diffusion vs regression",
+    ]
+    assert rows[-1].startswith("| PointNet's extra pinches |")
+    assert (experiment / "tables" / "claims.md").read_text().count("| diffusion vs regression |") == 3
+    main(args)
+    assert readme.read_text() == text  # idempotent
+
+    capsys.readouterr()
+    (tmp_path / "plain.md").write_text("no markers\n")
+    assert (
+        main(
+            ["experiment", "claims", "--out", str(experiment), "--update-readme", str(tmp_path / "plain.md")]
+        )
+        == 2
+    )
+    assert "no claims block" in capsys.readouterr().err
+    assert (tmp_path / "plain.md").read_text() == "no markers\n"
+    assert main(["experiment", "table1", "--out", str(tmp_path / "x"), "--update-readme", str(readme)]) == 2
+    assert "--update-readme goes with `experiment claims`" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -1,6 +1,7 @@
 """The README is the manual a newcomer reads first and the docs/ pages hold the rest: every relative
 link of README.md and docs/*.md reaches a file (and a heading, for a #anchor), every docs page is
-reached from the README, and the demo's `--update-readme` rewrites only its block of the real README."""
+reached from the README, and the demo's and the claims' `--update-readme` rewrite only their blocks
+of the real README."""
 
 from __future__ import annotations
 
@@ -75,7 +76,8 @@ def test_the_readme_starts_with_the_two_commands_and_stays_a_five_minute_read():
         "bash scripts/setup.sh && .venv/bin/pinchbot demo",
         "bash scripts/setup.sh && .venv/bin/python -m pytest",
     ]
-    assert len(lines) <= 150, f"README.md has {len(lines)} lines; move detail into a docs/ page"
+    # 150 lines of prose and commands, plus the claims block (~16 generated lines).
+    assert len(lines) <= 170, f"README.md has {len(lines)} lines; move detail into a docs/ page"
 
 
 def test_the_demo_rewrites_only_its_result_block_of_the_real_readme(tmp_path):
@@ -103,3 +105,18 @@ def test_the_demo_rewrites_only_its_result_block_of_the_real_readme(tmp_path):
     new = copy.read_text()
     assert new.startswith(head + README_START) and new.endswith(README_END + tail)
     assert "8.0 mm" in new and new != text
+
+
+def test_the_claims_block_of_the_real_readme_is_the_one_the_claims_command_rewrites(tmp_path):
+    from pinchbot.pipeline.experiments import CLAIMS_README_END, CLAIMS_README_START, check_claims_readme
+    from pinchbot.utils.io import replace_marked_block
+
+    text = README.read_text()
+    check_claims_readme(README)  # present once, start before end, writable
+    head, rest = text.split(CLAIMS_README_START)
+    tail = rest.split(CLAIMS_README_END)[1]
+    copy = tmp_path / "README.md"
+    copy.write_text(text)
+    replace_marked_block(copy, CLAIMS_README_START, CLAIMS_README_END, "new claims\n", "claims block")
+    assert copy.read_text() == f"{head}{CLAIMS_README_START}\nnew claims\n{CLAIMS_README_END}{tail}"
+    assert README_START in head or README_START in tail  # the demo's block is kept as it was

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pinchbot.eval.eval_dir import load_episodes
-from pinchbot.eval.stats import ALPHA, POWER, TEST_NAME, PairedTest, paired_test, verdict
+from pinchbot.eval.stats import ALPHA, POWER, TEST_NAME, VERDICTS, PairedTest, paired_test, verdict
 from pinchbot.eval.tables import METRICS, Cell, TableRow, comparison_label, comparison_pairs
 from pinchbot.utils.io import atomic_write_text
 from pinchbot.utils.training import TrainingStatus
@@ -237,17 +237,60 @@ class ClaimsTable:
     caption: str = "The paper's claims (Tables I-III) against this package's evaluations"
 
     def counts(self) -> dict:
-        return {
-            v: sum(r.verdict == v for r in self.results)
-            for v in ("reproduced", "contradicted", "undetermined")
-        }
+        return {v: sum(r.verdict == v for r in self.results) for v in VERDICTS}
+
+    def summary_markdown(self) -> str:
+        """One row per finding (and metric): how many of its comparisons each verdict got, with the
+        ranges of the paper's and this package's differences and of the detectable difference (the
+        README's block; ``markdown()`` has every comparison)."""
+        groups: dict = {}
+        for r in self.results:
+            groups.setdefault((r.claim.finding, r.claim.metric), []).append(r)
+        lines = [
+            f"{len(self.results)} comparisons of the paper's Tables I-III: {self._counts_text()}.",
+            "",
+            "| Finding | Metric | Comparisons | Paper Δ | Here Δ | Detectable Δ | Reproduced | Contradicted "
+            "| Undetermined |",
+            "|" + "---|" * 9,
+        ]
+        # The findings Table III asks first (the ablations), then Table I's and II's, by where each
+        # finding is first asked.
+        rank = {"III": 0, "I": 1, "II": 2}
+        order = sorted(groups, key=lambda k: rank[groups[k][0].claim.table])
+        for finding, metric in order:
+            rs = groups[(finding, metric)]
+            digits = METRICS[metric][2]
+            tested = [r for r in rs if r.test.mean_diff is not None]
+            mdes = [r.test.mde for r in tested if r.test.mde is not None]
+            counts = [sum(r.verdict == v for r in rs) for v in VERDICTS]
+            cells = [
+                finding,
+                METRICS[metric][0],
+                f"{len(rs)} (Table {'/'.join(dict.fromkeys(r.claim.table for r in rs))})",
+                _span([r.claim.paper_diff for r in rs], digits, signed=True),
+                _span([r.test.mean_diff for r in tested], digits, signed=True),
+                _span(mdes, digits, signed=False),
+                *(str(n) for n in counts),
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines += [
+            "",
+            "_Δ = first − second of each comparison (e.g. pre-trained − not); ranges over the finding's"
+            " comparisons (goals, encoders, variants). Verdicts as in the full table._",
+            "",
+        ]
+        return "\n".join(lines)
+
+    def _counts_text(self) -> str:
+        return ", ".join(f"{n} {v}" for v, n in self.counts().items())
 
     def markdown(self) -> str:
-        counts = self.counts()
         lines = [
             f"**{self.caption}**",
             "",
-            f"{len(self.results)} comparisons: " + ", ".join(f"{n} {v}" for v, n in counts.items()) + ".",
+            self.summary_markdown(),
+            "",
+            f"{len(self.results)} comparisons: {self._counts_text()}.",
             "",
             "| Table | Finding | Comparison (Δ = first − second) | Goal | Metric | Paper: first, second (Δ) "
             "| Here: Δ, p (pairs) | Detectable Δ | Plateau reached (first / second) | Verdict |",
@@ -306,6 +349,15 @@ class ClaimsTable:
         atomic_write_text(md, self.markdown())
         atomic_write_text(js, json.dumps(self.as_dict(), indent=1) + "\n")
         return md, js
+
+
+def _span(values, digits: int, signed: bool) -> str:
+    """``-8.4 to -7.5`` (or one value, or ``—``) for the values of a finding's comparisons."""
+    if not values:
+        return "—"
+    fmt = f"{{:{'+' if signed else ''}.{digits}f}}"
+    lo, hi = fmt.format(min(values)), fmt.format(max(values))
+    return lo if lo == hi else f"{lo} to {hi}"
 
 
 def _plateau_text(t: TrainingStatus | None) -> str:

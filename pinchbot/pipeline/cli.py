@@ -52,6 +52,13 @@ def register(sub) -> None:
         "the full protocol for a GPU.",
     )
     x.add_argument("name", choices=EXPERIMENTS)
+    x.add_argument(
+        "--update-readme",
+        metavar="README",
+        default=None,
+        help="claims only: also rewrite README's claims block (between its claims markers) with the "
+        "summary by finding, the folder's budget and the chain's recorded wall time",
+    )
     x.add_argument("--out", required=True, help="experiment folder (shared by all experiments)")
     x.add_argument(
         "--budget",
@@ -212,6 +219,8 @@ def _experiment(args) -> int:
     if args.jobs < 1 or (args.workers is not None and args.workers < 1):  # before any plan or work
         bad = "--jobs" if args.jobs < 1 else "--workers"
         raise ValueError(f"{bad} must be >= 1, got {args.jobs if bad == '--jobs' else args.workers}")
+    if args.update_readme and args.name != "claims":
+        raise ValueError(f"--update-readme goes with `experiment claims`, not `experiment {args.name}`")
     from pinchbot.eval.cli import goal_and_height_lists
     from pinchbot.pipeline.experiments import run_experiment
 
@@ -263,6 +272,7 @@ def _experiment(args) -> int:
         heights_m=heights_m,
         jobs=args.jobs,
         plan_only=args.plan,
+        readme=args.update_readme,
     )
     for p in paths:
         print(p)

@@ -16,7 +16,6 @@ oracle demo report comparable numbers.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +26,7 @@ from pinchbot.eval.html_report import REPORT_HTML, episode_views, write_html_rep
 from pinchbot.eval.plots import plot_filmstrip, plot_metric_curves
 from pinchbot.metrics import SAMPLING_FLOOR_NOTE
 from pinchbot.sim.render import render_comparison
-from pinchbot.utils.io import atomic_write_json, atomic_write_text
+from pinchbot.utils.io import atomic_write_json, atomic_write_text, check_marked_block, replace_marked_block
 
 PAPER_GOALS_CM = (8.0, 10.0, 12.0)
 
@@ -186,23 +185,14 @@ def readme_paragraph(s: dict) -> str:
 def check_readme(readme: Path) -> str:
     """``readme``'s text, or a one-line error when it cannot take the demo's result (missing, not
     writable, no ``README_START`` ... ``README_END`` block): checked before the demo runs."""
-    readme = Path(readme)
-    text = readme.read_text()
-    if README_START not in text or README_END not in text:
-        raise ValueError(f"{readme}: no demo-result block ({README_START} ... {README_END}) to replace")
-    if not os.access(readme, os.W_OK) or not os.access(readme.parent, os.W_OK):
-        raise PermissionError(f"{readme}: cannot be rewritten (no write permission)")
-    return text
+    return check_marked_block(readme, README_START, README_END, "demo-result block")
 
 
 def update_readme(readme: Path, summary: dict) -> Path:
     """Replace the block between ``README_START`` and ``README_END`` in ``readme`` (atomically)."""
-    readme = Path(readme)
-    text = check_readme(readme)
-    head, rest = text.split(README_START, 1)
-    _, tail = rest.split(README_END, 1)
-    atomic_write_text(readme, f"{head}{README_START}\n{readme_paragraph(summary)}{README_END}{tail}")
-    return readme
+    return replace_marked_block(
+        readme, README_START, README_END, readme_paragraph(summary), "demo-result block"
+    )
 
 
 def write_report(

@@ -53,7 +53,7 @@ from pinchbot.sim.camera_episodes import observe_store
 from pinchbot.sim.demonstrator import demonstrate
 from pinchbot.sim.env import OBSERVATIONS
 from pinchbot.utils.executor import LocalExecutor
-from pinchbot.utils.io import atomic_write_json, read_json
+from pinchbot.utils.io import atomic_write_json, check_marked_block, read_json, replace_marked_block
 from pinchbot.utils.lock import FolderLock
 
 # Planning figures, measured on 2 idle cores (docs/experiments.md, "Running them"; docs/training.md):
@@ -363,11 +363,48 @@ def variant_eval_dir(out: str | Path, v: Variant, projection: bool = True) -> Pa
     return Path(out) / "evals" / (v.name + ("" if projection else "-noproj"))
 
 
-def write_claims(out: str | Path, metrics=("cd",)) -> list[Path]:
+# The README's generated block of the claims' summary (``pinchbot experiment claims --update-readme``).
+CLAIMS_README_START = "<!-- claims:start (written by `pinchbot experiment claims --update-readme`) -->"
+CLAIMS_README_END = "<!-- claims:end -->"
+_CLAIMS_BLOCK = "claims block"
+
+
+def check_claims_readme(readme: str | Path) -> None:
+    """A one-line error, before any work, when ``readme`` cannot take the claims' block."""
+    check_marked_block(readme, CLAIMS_README_START, CLAIMS_README_END, _CLAIMS_BLOCK)
+
+
+def chain_wall_time_s(out: str | Path) -> float | None:
+    """The first recorded wall time of ``experiment all`` in ``out`` (the run from an empty folder
+    when the chain made the folder; later runs rebuild from the cache), or None."""
+    log = Path(out) / "experiments.json"
+    runs = (read_json(log) if log.exists() else {}).get("all", {}).get("runs", [])
+    return runs[0]["wall_time_s"] if runs else None
+
+
+def claims_readme_block(out: Path, table) -> str:
+    """The README's block: where the numbers come from (the folder's budget and chain wall time, both
+    read from ``out/experiments.json``) and the claims' summary by finding."""
+    log = out / "experiments.json"
+    budgets = sorted(
+        {r["budget"] for v in (read_json(log) if log.exists() else {}).values() for r in v["runs"]}
+    )
+    wall = chain_wall_time_s(out)
+    source = f"budget {', '.join(budgets) or 'not recorded'}"
+    if wall is not None:
+        source += f"; the whole chain (`experiment all`) took {wall / 3600:.2f} h"
+    return f"From the experiment folder's `tables/claims.md` ({source}):\n\n{table.summary_markdown()}"
+
+
+def write_claims(out: str | Path, metrics=("cd",), readme: str | Path | None = None) -> list[Path]:
     """``experiment claims``: the paper's claims of Tables I-III tested on the evaluations already in
     ``out`` (it trains and evaluates nothing; :mod:`pinchbot.eval.claims`); writes
-    ``out/tables/claims.md`` and ``claims.json`` and returns their paths."""
+    ``out/tables/claims.md`` and ``claims.json`` and returns their paths. ``readme``: also rewrite
+    that file's claims block (:data:`CLAIMS_README_START` ... :data:`CLAIMS_README_END`) with the
+    summary by finding."""
     out = Path(out)
+    if readme is not None:
+        check_claims_readme(readme)
     if not (out / "evals").is_dir():
         raise ValueError(
             f"{out} holds no evaluations: run `pinchbot experiment table1` and `table3` with --out {out}"
@@ -379,7 +416,14 @@ def write_claims(out: str | Path, metrics=("cd",)) -> list[Path]:
             rows[(table, labels)] = TableRow(labels, variant_eval_dir(out, v, proj), variant_run_dir(out, v))
     # Not while another process writes the folder: its evaluations would be read half-finished.
     with FolderLock(out, "the experiment folder"):
-        return list(claims_table(rows, metrics).write(out / "tables"))
+        table = claims_table(rows, metrics)
+        paths = list(table.write(out / "tables"))
+    if readme is not None:
+        block = claims_readme_block(out, table)
+        paths.append(
+            replace_marked_block(readme, CLAIMS_README_START, CLAIMS_README_END, block, _CLAIMS_BLOCK)
+        )
+    return paths
 
 
 def run_experiment(
@@ -393,9 +437,11 @@ def run_experiment(
     heights_m=None,
     jobs: int = 1,
     plan_only: bool = False,
+    readme: str | Path | None = None,
 ) -> list[Path]:
     """Run experiment ``name`` (table1 | table2 | table3 | fig-shapes | fig-tsne | claims); returns
-    written paths. ``claims`` only reads the folder (:func:`write_claims`); ``plan_only`` prints the
+    written paths. ``claims`` only reads the folder (:func:`write_claims`; ``readme``: also rewrite
+    that file's claims block, for ``claims`` only); ``plan_only`` prints the
     plan (what is not cached yet, with its time estimate) and returns without running anything.
 
     jobs: policies trained at a time, each in its own process (see :meth:`Experiment.train_missing`;
@@ -406,8 +452,12 @@ def run_experiment(
     goals_cm / heights_m: evaluation goals [cm] (7-12) and initial heights [m] (0.05-0.08) instead of
     the budget's (table3 keeps its single 10 cm goal unless ``goals_cm`` is given).
     """
+    if readme is not None and name != "claims":
+        raise ValueError(
+            f"--update-readme goes with `experiment claims` (it writes the claims' summary), not {name}"
+        )
     if name == "claims":
-        paths = [] if plan_only else write_claims(out)
+        paths = [] if plan_only else write_claims(out, readme=readme)
         for p in paths[:1]:
             print(Path(p).read_text())
         return paths

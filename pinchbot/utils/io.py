@@ -212,6 +212,28 @@ def replace_output(path: str | Path):
 atomic_directory = replace_output
 
 
+def check_marked_block(path: str | Path, start: str, end: str, what: str) -> str:
+    """``path``'s text, or a one-line error when its ``start`` ... ``end`` block (``what``, e.g. "demo-result
+    block") cannot be rewritten: file missing, no block, no write permission. Checked before long work."""
+    path = Path(path)
+    text = path.read_text()
+    if text.count(start) != 1 or text.count(end) != 1 or text.index(start) > text.index(end):
+        raise ValueError(f"{path}: no {what} ({start} ... {end}) to replace")
+    if not os.access(path, os.W_OK) or not os.access(path.parent, os.W_OK):
+        raise PermissionError(f"{path}: cannot be rewritten (no write permission)")
+    return text
+
+
+def replace_marked_block(path: str | Path, start: str, end: str, body: str, what: str) -> Path:
+    """Replace what lies between the markers ``start`` and ``end`` of ``path`` (a README's generated
+    block) by ``body``, atomically; the rest of the file is kept byte for byte. Returns ``path``."""
+    path = Path(path)
+    head, rest = check_marked_block(path, start, end, what).split(start, 1)
+    _, tail = rest.split(end, 1)
+    atomic_write_text(path, f"{head}{start}\n{body}{end}{tail}")
+    return path
+
+
 def validate_cloud(points, name: str = "cloud", n_points: int | None = None) -> np.ndarray:
     """Return ``points`` as float64 (N, 3), or raise ValueError naming what is wrong."""
     arr = np.asarray(points)
