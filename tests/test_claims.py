@@ -162,7 +162,7 @@ def test_the_readme_block_summarises_each_finding_and_is_refused_where_it_cannot
     assert main(args) == 0
     text = readme.read_text()
     assert text.startswith("intro\n") and text.endswith(f"{CLAIMS_README_END}\nrest\n")
-    assert "old claims" not in text and "budget cpu; the whole chain (`experiment all`) took 2.50 h" in text
+    assert "old claims" not in text and "budget cpu; the first `experiment all` run in it took 2.50 h" in text
     summary = text.split(CLAIMS_README_START)[1]
     data = json.loads((experiment / "tables" / "claims.json").read_text())
     # One row per finding, its verdict counts summing to its comparisons, and the same in the full table.

@@ -374,25 +374,21 @@ def check_claims_readme(readme: str | Path) -> None:
     check_marked_block(readme, CLAIMS_README_START, CLAIMS_README_END, _CLAIMS_BLOCK)
 
 
-def chain_wall_time_s(out: str | Path) -> float | None:
-    """The first recorded wall time of ``experiment all`` in ``out`` (the run from an empty folder
-    when the chain made the folder; later runs rebuild from the cache), or None."""
-    log = Path(out) / "experiments.json"
-    runs = (read_json(log) if log.exists() else {}).get("all", {}).get("runs", [])
-    return runs[0]["wall_time_s"] if runs else None
+def _experiment_log(out: Path) -> dict:
+    log = out / "experiments.json"
+    return read_json(log) if log.exists() else {}
 
 
 def claims_readme_block(out: Path, table) -> str:
-    """The README's block: where the numbers come from (the folder's budget and chain wall time, both
-    read from ``out/experiments.json``) and the claims' summary by finding."""
-    log = out / "experiments.json"
-    budgets = sorted(
-        {r["budget"] for v in (read_json(log) if log.exists() else {}).values() for r in v["runs"]}
-    )
-    wall = chain_wall_time_s(out)
+    """The README's block: where the numbers come from (the folder's budgets and the first recorded
+    wall time of ``experiment all`` in it, from ``out/experiments.json``: the run from an empty folder
+    when the chain made the folder) and the claims' summary by finding."""
+    log = _experiment_log(out)
+    budgets = sorted({r["budget"] for v in log.values() for r in v["runs"]})
     source = f"budget {', '.join(budgets) or 'not recorded'}"
-    if wall is not None:
-        source += f"; the whole chain (`experiment all`) took {wall / 3600:.2f} h"
+    chain_runs = log.get("all", {}).get("runs", [])
+    if chain_runs:
+        source += f"; the first `experiment all` run in it took {chain_runs[0]['wall_time_s'] / 3600:.2f} h"
     return f"From the experiment folder's `tables/claims.md` ({source}):\n\n{table.summary_markdown()}"
 
 
