@@ -209,11 +209,19 @@ def test_keep_reuses_freed_buffers_where_the_system_allocator_faults_them_in_aga
         ).stdout.split()
         return out[0], int(out[1])
 
-    (said, system), (in_effect, kept) = faults("system"), faults("keep")
-    assert said == "system" and in_effect == "keep"
     # glibc hands the freed buffers back to the kernel (trimmed heap, mmapped chunks) and faults them
-    # in again (~1100 a step of 9216 pages); kept, they are reused (~100).
-    assert system > 4 * kept, (system, kept)
+    # in again (~1100 a step of 9216 pages); kept, they are reused (~100). On a loaded machine the
+    # kernel's own reclaim (DAMON, kswapd) can take kept pages back between steps too (seen once: 691
+    # against 1126 under two training jobs), so up to three paired tries; an allocator setting that
+    # did nothing fails all three.
+    tries = []
+    for _ in range(3):
+        (said, system), (in_effect, kept) = faults("system"), faults("keep")
+        assert said == "system" and in_effect == "keep"
+        tries.append((system, kept))
+        if system > 4 * kept:
+            break
+    assert system > 4 * kept, tries
 
 
 def test_a_run_records_the_allocator_it_trained_with(episodes, tmp_path):
