@@ -374,8 +374,11 @@ def check_claims_readme(readme: str | Path) -> None:
     check_marked_block(readme, CLAIMS_README_START, CLAIMS_README_END, _CLAIMS_BLOCK)
 
 
+EXPERIMENT_LOG = "experiments.json"  # each experiment's runs and wall times, in the experiment folder
+
+
 def _experiment_log(out: Path) -> dict:
-    log = out / "experiments.json"
+    log = out / EXPERIMENT_LOG
     return read_json(log) if log.exists() else {}
 
 
@@ -565,9 +568,7 @@ def _with_budget(table, budget: Budget):
 
 
 def record_run(exp: Experiment, name: str, seconds: float, paths: list) -> None:
-
-    log = exp.out / "experiments.json"
-    done = json.loads(log.read_text()) if log.exists() else {}
+    done = _experiment_log(exp.out)
     # Every run is kept: a rebuild from cached results must not hide what the first run cost.
     runs = done.get(name, {}).get("runs", [])
     runs.append(
@@ -578,4 +579,4 @@ def record_run(exp: Experiment, name: str, seconds: float, paths: list) -> None:
         }
     )
     done[name] = {"outputs": [str(p) for p in paths], "runs": runs}
-    atomic_write_json(log, done)
+    atomic_write_json(exp.out / EXPERIMENT_LOG, done)
